@@ -1,0 +1,28 @@
+//! The tag game of "Concept Learning for Interpretable Multi-Agent Reinforcement Learning"
+//! (Zabounidis et al., CoRL 2022), Section 5.1 and appendices A-B, built on FortAttack v1.
+//!
+//! Attackers (scripted: `left`, `right`, `random`) try to reach a fort; defenders (the learning
+//! team) tag them. The crate holds the rules and nothing else: no policy, no IO.
+//! - [`GameConfig`]: every number, with the `sim` and `real` profiles;
+//! - [`Env`]: one episode; [`BatchEnv`]: many, stepped together with automatic reset;
+//! - [`ConceptSchema`] and [`ConceptValues`]: the oracle's concepts and their one layout;
+//! - [`defenders`]: reference defender policies (`noop`, `random`, `spin-tag`, `heuristic`);
+//! - [`stats`]: win rates with confidence intervals.
+
+#![warn(missing_docs)]
+
+pub mod attackers;
+pub mod batch;
+pub mod concepts;
+pub mod config;
+pub mod defenders;
+pub mod env;
+pub mod rng;
+pub mod stats;
+pub mod types;
+
+pub use batch::BatchEnv;
+pub use concepts::{Concept, ConceptGroup, ConceptKind, ConceptSchema, ConceptValues};
+pub use config::{ConfigError, GameConfig};
+pub use env::{Body, Env, RewardTerms, OBS_PER_AGENT};
+pub use types::{Action, Outcome, Strategy, StrategyChoice, TagEvent, Teams};

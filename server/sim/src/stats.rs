@@ -1,0 +1,56 @@
+//! Statistics of episode outcomes: win rates with Wilson score intervals.
+
+/// A proportion with its 95% Wilson score interval.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct Proportion {
+    /// Successes.
+    pub successes: u64,
+    /// Trials.
+    pub trials: u64,
+    /// successes / trials (0 when there are no trials).
+    pub rate: f64,
+    /// Lower end of the 95% interval.
+    pub low: f64,
+    /// Upper end of the 95% interval.
+    pub high: f64,
+}
+
+impl Proportion {
+    /// The rate and its 95% Wilson interval (Wilson 1927), which stays inside [0, 1] and behaves
+    /// at rates of 0 and 1, unlike the normal approximation.
+    pub fn wilson(successes: u64, trials: u64) -> Self {
+        if trials == 0 {
+            return Self { successes, trials, rate: 0.0, low: 0.0, high: 1.0 };
+        }
+        let z = 1.959_963_984_540_054_f64;
+        let n = trials as f64;
+        let p = successes as f64 / n;
+        let denom = 1.0 + z * z / n;
+        let centre = (p + z * z / (2.0 * n)) / denom;
+        let half = z * (p * (1.0 - p) / n + z * z / (4.0 * n * n)).sqrt() / denom;
+        Self { successes, trials, rate: p, low: (centre - half).max(0.0), high: (centre + half).min(1.0) }
+    }
+}
+
+impl std::fmt::Display for Proportion {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{:.3} [{:.3}, {:.3}] ({}/{})", self.rate, self.low, self.high, self.successes, self.trials)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn wilson_matches_hand_computed_values() {
+        // 8 of 10: centre (0.8 + 0.19207) / 1.38415 = 0.71679, half 0.22657 -> [0.4902, 0.9433].
+        let p = Proportion::wilson(8, 10);
+        assert!((p.low - 0.4902).abs() < 1e-3, "{p}");
+        assert!((p.high - 0.9433).abs() < 1e-3, "{p}");
+        let zero = Proportion::wilson(0, 50);
+        assert!(zero.low.abs() < 1e-12);
+        assert!(zero.high > 0.05 && zero.high < 0.08);
+        assert_eq!(Proportion::wilson(0, 0).high, 1.0);
+    }
+}
