@@ -25,8 +25,10 @@ fn main() {
             }
             let single = bench_single(GameConfig::profile(profile).unwrap(), teams, budget);
             report(profile, teams, "single", single);
-            let batched = bench_batched(GameConfig::profile(profile).unwrap(), teams, 64, budget);
-            report(profile, teams, "batch64", batched);
+            for n_envs in [16, 256] {
+                let batched = bench_batched(GameConfig::profile(profile).unwrap(), teams, n_envs, budget);
+                report(profile, teams, &format!("batch{n_envs}"), batched);
+            }
         }
     }
 }

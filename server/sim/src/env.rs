@@ -122,10 +122,11 @@ pub struct Env {
     in_range: Vec<bool>,
     bearing: Vec<f32>,
     position: Vec<f32>,
-    distance: Vec<f32>,
     targets: Vec<usize>,
     rewards: Vec<RewardTerms>,
     seen: Vec<SeenPose>,
+    /// Observations come from `seen` (noisy poses or finite differences) rather than the bodies.
+    sensed: bool,
     tag_rule: TagRule,
 }
 
@@ -160,10 +161,10 @@ impl Env {
             in_range: vec![false; pairs],
             bearing: vec![0.0; pairs],
             position: vec![0.0; pairs],
-            distance: vec![0.0; pairs],
             targets: vec![0; teams.defenders],
             rewards: vec![RewardTerms::default(); teams.defenders],
             seen: vec![SeenPose::default(); n],
+            sensed: cfg.reality.pose_noise_position > 0.0 || cfg.reality.pose_noise_heading > 0.0 || cfg.reality.velocity_from_poses,
             tag_rule: TagRule { range: cfg.tagging.range, cos_half_angle: cfg.tagging.half_angle.cos() },
             cfg,
         };
@@ -462,7 +463,6 @@ impl Env {
                     let dist = r.dist;
                     self.in_range[k] = me.alive && self.tag_rule.taggable(r);
                     self.bearing[k] = fast_atan2(r.across, r.along);
-                    self.distance[k] = dist;
                     self.position[k] = (dist * scale - 1.0).clamp(-1.0, 1.0);
                     if dist < nearest.0 {
                         nearest = (dist, j);
@@ -470,7 +470,6 @@ impl Env {
                 } else {
                     self.in_range[k] = false;
                     self.bearing[k] = 0.0;
-                    self.distance[k] = f32::INFINITY;
                     self.position[k] = 1.0;
                 }
             }
@@ -511,6 +510,9 @@ impl Env {
     /// Samples the poses the defenders observe: the truth in `sim`, motion-capture noise and
     /// finite-difference velocities in `real`.
     fn observe_poses(&mut self, fresh: bool) {
+        if !self.sensed {
+            return;
+        }
         let q = &self.cfg.reality;
         let dt = self.cfg.world.dt;
         let noisy = q.pose_noise_position > 0.0 || q.pose_noise_heading > 0.0;
@@ -637,12 +639,6 @@ impl Env {
         }
     }
 
-    /// Defender `d`'s true distance to each attacker (infinite for tagged ones).
-    pub fn distances(&self, d: usize) -> &[f32] {
-        let na = self.teams.attackers;
-        &self.distance[d * na..(d + 1) * na]
-    }
-
     /// Nodes in the full concept layout (5n + 3 for n attackers).
     pub fn concept_len(&self) -> usize {
         5 * self.teams.attackers + 3
@@ -666,7 +662,8 @@ impl Env {
         debug_assert_eq!(out.len(), self.observation_len());
         let (w, o) = (&self.cfg.world, &self.cfg.observation);
         let (ps, vs) = (1.0 / o.position_scale, 1.0 / o.velocity_scale);
-        let me = self.seen[d];
+        let pose = |i: usize| if self.sensed { self.seen[i] } else { SeenPose { pos: self.bodies[i].pos, vel: self.bodies[i].vel, dir: self.bodies[i].dir } };
+        let me = pose(d);
         let [c, s] = me.dir;
         let cx = 0.5 * (w.x_bounds[0] + w.x_bounds[1]);
         let cy = 0.5 * (w.y_bounds[0] + w.y_bounds[1]);
@@ -684,7 +681,7 @@ impl Env {
         let nd = self.teams.defenders;
         let others = (0..nd).filter(|&i| i != d).chain(nd..self.teams.total());
         for (slot, i) in out[OBS_PER_AGENT..].chunks_exact_mut(OBS_PER_AGENT).zip(others) {
-            let other = self.seen[i];
+            let other = pose(i);
             let rel = [other.pos[0] - me.pos[0], other.pos[1] - me.pos[1]];
             let rv = [other.vel[0] - me.vel[0], other.vel[1] - me.vel[1]];
             let [oc, os] = other.dir;
