@@ -1,1 +1,21 @@
-//! Concept policy models.
+//! Concept policy models for the tag game (paper Section 4, appendices B-E), in burn.
+//!
+//! - [`model`]: the network (FC, FC, LSTM, concept and residual layers, IterNorm, group softmax,
+//!   interventions, policy and value heads) and its variants;
+//! - [`iternorm`]: the whitening layer; [`lstm`]: the recurrent layer with episode resets;
+//! - [`loss`]: focal loss and the concept loss;
+//! - [`checkpoint`]: config + weights on disk, with clear errors;
+//! - [`device`]: the backend choice (CPU by default, wgpu behind the `gpu` feature).
+
+#![warn(missing_docs)]
+
+pub mod checkpoint;
+pub mod device;
+pub mod iternorm;
+pub mod loss;
+pub mod lstm;
+pub mod model;
+
+pub use checkpoint::{load_policy, save_policy, CheckpointError};
+pub use lstm::LstmState;
+pub use model::{ConceptPolicy, Intervention, ModelConfig, Output, PolicyNet, Variant};
