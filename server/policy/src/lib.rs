@@ -1,5 +1,6 @@
 //! Concept policy models for the tag game (paper Section 4, appendices B-E), in burn.
 //!
+//! - [`agent`]: a policy playing one game's defenders, with overrides;
 //! - [`model`]: the network (FC, FC, LSTM, concept and residual layers, IterNorm, group softmax,
 //!   interventions, policy and value heads) and its variants;
 //! - [`iternorm`]: the whitening layer; [`lstm`]: the recurrent layer with episode resets;
@@ -9,6 +10,7 @@
 
 #![warn(missing_docs)]
 
+pub mod agent;
 pub mod checkpoint;
 pub mod device;
 pub mod iternorm;
@@ -16,6 +18,7 @@ pub mod loss;
 pub mod lstm;
 pub mod model;
 
+pub use agent::{AgentStep, NodeOverrides, PolicyAgent, Sampling};
 pub use checkpoint::{load_policy, save_policy, CheckpointError};
 pub use lstm::LstmState;
 pub use model::{ConceptPolicy, Intervention, ModelConfig, Output, PolicyNet, Variant};

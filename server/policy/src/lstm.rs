@@ -46,7 +46,7 @@ pub struct FusedLstm {
 /// A `[rows, 4 * cols]` weight made of four orthogonal blocks.
 fn gate_blocks(rows: usize, cols: usize, device: &Device) -> Param<Tensor<2>> {
     let blocks: Vec<Tensor<2>> = (0..4).map(|_| Initializer::Orthogonal { gain: 1.0 }.init::<2, _>([rows, cols], device).into_value()).collect();
-    Param::from_tensor(Tensor::cat(blocks, 1))
+    Param::from_tensor(Tensor::cat(blocks, 1).detach())
 }
 
 impl FusedLstm {

@@ -54,3 +54,37 @@ mod tests {
         assert_eq!(Proportion::wilson(0, 0).high, 1.0);
     }
 }
+
+/// Two-sided p-value of Fisher's exact test on the 2x2 table `[[a, b], [c, d]]` (rows: two
+/// models; columns: wins, losses): the probability, under equal win rates and fixed margins, of a
+/// table no more likely than the observed one.
+pub fn fisher_exact(a: u64, b: u64, c: u64, d: u64) -> f64 {
+    let (row1, col1, n) = (a + b, a + c, a + b + c + d);
+    let ln_fact = |k: u64| -> f64 { (1..=k).map(|i| (i as f64).ln()).sum() };
+    let ln_p = |x: u64| -> f64 {
+        // Hypergeometric probability of a table with `x` in the top-left cell.
+        let (b, c) = (row1 - x, col1 - x);
+        let d = n - row1 - c;
+        ln_fact(row1) + ln_fact(n - row1) + ln_fact(col1) + ln_fact(n - col1) - ln_fact(n) - ln_fact(x) - ln_fact(b) - ln_fact(c) - ln_fact(d)
+    };
+    let observed = ln_p(a);
+    let lo = col1.saturating_sub(n - row1);
+    let hi = row1.min(col1);
+    let p: f64 = (lo..=hi).map(ln_p).filter(|&lp| lp <= observed + 1e-7).map(f64::exp).sum();
+    p.min(1.0)
+}
+
+#[cfg(test)]
+mod fisher_tests {
+    use super::*;
+
+    #[test]
+    fn fisher_matches_known_values() {
+        // The tea-tasting table [[3, 1], [1, 3]]: two-sided p = 0.4857.
+        assert!((fisher_exact(3, 1, 1, 3) - 0.485_714).abs() < 1e-5);
+        // [[10, 0], [0, 10]]: p = 2 / C(20, 10) = 1.0825e-5.
+        assert!((fisher_exact(10, 0, 0, 10) - 1.082_5e-5).abs() < 1e-8);
+        // Identical rows: p = 1.
+        assert!((fisher_exact(5, 5, 5, 5) - 1.0).abs() < 1e-9);
+    }
+}

@@ -47,7 +47,7 @@ impl Action {
 }
 
 /// The attacking team's strategy, sampled per episode (paper Section 5.1).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Strategy {
     /// Sweep along the left side (x < 0) towards the fort.

@@ -1,0 +1,243 @@
+//! `intervene train` and `intervene eval`: the trainer and the evaluator on the command line.
+
+use anyhow::{bail, Context, Result};
+use burn::tensor::Device;
+use indicatif::{ProgressBar, ProgressStyle};
+use intervene_policy::agent::Sampling;
+use intervene_policy::checkpoint::load_model_config;
+use intervene_policy::{load_policy, ModelConfig, Variant};
+use intervene_sim::stats::fisher_exact;
+use intervene_sim::{Concept, GameConfig, StrategyChoice, Teams};
+use intervene_train::{evaluate, EvalReport, EvalSpec, MetricsLine, Observer, RunEnd, TrainConfig};
+use serde::Serialize;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+
+/// What `intervene train` was asked.
+pub struct TrainRequest {
+    /// Run folder.
+    pub out: PathBuf,
+    /// Continue the run in `out`.
+    pub resume: bool,
+    /// Model variant (new runs).
+    pub model: Variant,
+    /// Concept subset for an ablation (replaces the variant's concepts).
+    pub concepts: Option<Vec<Concept>>,
+    /// Team sizes (new runs).
+    pub teams: Teams,
+    /// The game (new runs).
+    pub game: GameConfig,
+    /// A training config file (new runs), laid over the defaults.
+    pub config: Option<PathBuf>,
+    /// Total steps (also extends a resumed run).
+    pub steps: Option<u64>,
+    /// Seed (new runs).
+    pub seed: u64,
+    /// Compute device.
+    pub device: Device,
+}
+
+struct Bar {
+    bar: ProgressBar,
+}
+
+impl Observer for Bar {
+    fn iteration(&mut self, line: &MetricsLine, config: &TrainConfig) {
+        let m = &line.metrics;
+        self.bar.set_length(config.total_steps);
+        self.bar.set_position(m.global_step.min(config.total_steps));
+        let fmt = |x: Option<f64>| x.map_or("-".to_string(), |v| format!("{v:.2}"));
+        self.bar.set_message(format!(
+            "it {} win {} eval {} ret {} ent {:.2} concept {:.3} kl {:.4} ratio0 {:.3}",
+            m.iteration,
+            fmt(m.win_rate),
+            fmt(line.eval_win_rate),
+            fmt(m.episodic_return),
+            m.entropy,
+            m.concept_loss,
+            m.approx_kl,
+            m.ratio_start
+        ));
+    }
+}
+
+/// Runs `intervene train`.
+pub fn train(req: TrainRequest) -> Result<()> {
+    let config = if req.resume {
+        None
+    } else {
+        let obs_len = 7 * req.teams.total();
+        let mut model = ModelConfig::variant(req.model, obs_len, req.teams.attackers);
+        if let Some(c) = &req.concepts {
+            model = ModelConfig::custom(c, model.residual, obs_len, req.teams.attackers);
+        }
+        let mut cfg = TrainConfig::new(req.teams, req.game.clone(), model);
+        if let Some(path) = &req.config {
+            let mut doc = serde_json::to_value(&cfg)?;
+            let patch: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?)
+                .with_context(|| format!("parsing {}", path.display()))?;
+            let serde_json::Value::Object(p) = patch else { bail!("{}: expected a JSON object", path.display()) };
+            for (k, v) in p {
+                doc[k] = v;
+            }
+            cfg = serde_json::from_value(doc).with_context(|| format!("{}: not a training config", path.display()))?;
+        }
+        cfg.seed = req.seed;
+        if let Some(s) = req.steps {
+            cfg.total_steps = s;
+        }
+        cfg.validate().map_err(|e| anyhow::anyhow!("invalid training config: {e}"))?;
+        Some(cfg)
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    ctrlc::set_handler(move || {
+        eprintln!("\nstopping: saving a checkpoint first (press again to abort)");
+        if flag.swap(true, std::sync::atomic::Ordering::SeqCst) {
+            std::process::exit(130);
+        }
+    })
+    .context("installing the Ctrl-C handler")?;
+    let bar = ProgressBar::new(config.as_ref().map_or(1, |c| c.total_steps));
+    bar.set_style(ProgressStyle::with_template("{bar:30} {human_pos}/{human_len} steps  {per_sec}  eta {eta}  {msg}").expect("valid template"));
+    let mut observer = Bar { bar: bar.clone() };
+    let end = intervene_train::train(&req.out, config, req.resume, &req.device, &stop, &mut observer)?;
+    bar.finish();
+    match end {
+        RunEnd::Finished => println!("finished: {} (best policy in {}/best, curves in {}/curves.svg)", req.out.display(), req.out.display(), req.out.display()),
+        RunEnd::Interrupted => println!("interrupted: checkpoint saved; continue with `intervene train --out {} --resume`", req.out.display()),
+    }
+    Ok(())
+}
+
+/// A policy folder from a path that names a policy, or a run (its `best/`, else its `latest/`).
+pub fn resolve_checkpoint(path: &Path) -> Result<PathBuf> {
+    for candidate in [path.to_path_buf(), path.join("best"), path.join("latest")] {
+        if candidate.join("model.json").exists() {
+            return Ok(candidate);
+        }
+    }
+    bail!("{} is not a checkpoint (no model.json in it, nor in its best/ or latest/)", path.display())
+}
+
+/// What `intervene eval` was asked.
+pub struct EvalRequest {
+    /// Checkpoints (one or two).
+    pub checkpoints: Vec<PathBuf>,
+    /// The game.
+    pub game: GameConfig,
+    /// Attackers.
+    pub strategy: StrategyChoice,
+    /// Episodes.
+    pub episodes: u64,
+    /// Seed of the episode seeds.
+    pub seed: u64,
+    /// Oracle intervention sets to evaluate besides the plain policy.
+    pub oracles: Vec<Vec<Concept>>,
+    /// Greedy instead of sampled actions.
+    pub greedy: bool,
+    /// Write the results as JSON here.
+    pub json: Option<PathBuf>,
+    /// Write the results as Markdown here.
+    pub markdown: Option<PathBuf>,
+    /// Compute device.
+    pub device: Device,
+}
+
+#[derive(Serialize)]
+struct CheckpointResult {
+    checkpoint: String,
+    model: String,
+    plain: EvalReport,
+    intervened: Vec<EvalReport>,
+}
+
+#[derive(Serialize)]
+struct EvalOutput {
+    profile: String,
+    episodes: u64,
+    seed: u64,
+    results: Vec<CheckpointResult>,
+    fisher_p_value: Option<f64>,
+}
+
+/// Runs `intervene eval`.
+pub fn eval(req: EvalRequest) -> Result<()> {
+    let mut results = Vec::new();
+    for path in &req.checkpoints {
+        let dir = resolve_checkpoint(path)?;
+        let model = load_model_config(&dir)?;
+        let teams = Teams { defenders: model.obs_len / 7 - model.n_opponents, attackers: model.n_opponents };
+        let policy = load_policy(&dir, &req.device)?;
+        let spec = |oracle: Vec<Concept>| EvalSpec {
+            game: req.game.clone(),
+            teams,
+            strategy: req.strategy,
+            episodes: req.episodes,
+            seed: req.seed,
+            oracle,
+            sampling: if req.greedy { Sampling::Greedy } else { Sampling::Sample },
+        };
+        let plain = evaluate(&policy, &spec(Vec::new()), &req.device)?;
+        let mut intervened = Vec::new();
+        for o in req.oracles.iter().filter(|o| !o.is_empty() && !model.concepts.is_empty()) {
+            let usable: Vec<Concept> = o.iter().copied().filter(|c| model.concepts.contains(c)).collect();
+            if !usable.is_empty() {
+                intervened.push(evaluate(&policy, &spec(usable), &req.device)?);
+            }
+        }
+        results.push(CheckpointResult { checkpoint: dir.display().to_string(), model: format!("{} {teams}", model.variant), plain, intervened });
+    }
+    let fisher_p_value = if results.len() == 2 {
+        let w = |r: &EvalReport| (r.win_rate.successes, r.win_rate.trials - r.win_rate.successes);
+        let ((a, b), (c, d)) = (w(&results[0].plain), w(&results[1].plain));
+        Some(fisher_exact(a, b, c, d))
+    } else {
+        None
+    };
+    let out = EvalOutput { profile: req.game.profile.clone(), episodes: req.episodes, seed: req.seed, results, fisher_p_value };
+    let md = markdown(&out);
+    print!("{md}");
+    if let Some(p) = &req.json {
+        std::fs::write(p, serde_json::to_string_pretty(&out)?).with_context(|| format!("writing {}", p.display()))?;
+    }
+    if let Some(p) = &req.markdown {
+        std::fs::write(p, &md).with_context(|| format!("writing {}", p.display()))?;
+    }
+    Ok(())
+}
+
+fn markdown(out: &EvalOutput) -> String {
+    let mut s = format!("Evaluation on `{}`, {} episodes per row, episode seeds from {}.\n\n", out.profile, out.episodes, out.seed);
+    s.push_str("| model | intervention | win rate [95% CI] | vs left | vs right | vs random | Range | Strategy | Target | Orientation | Position |\n");
+    s.push_str("|---|---|---|---|---|---|---|---|---|---|---|\n");
+    for r in &out.results {
+        for rep in std::iter::once(&r.plain).chain(&r.intervened) {
+            let iv = if rep.oracle.is_empty() { "none".to_string() } else { format!("oracle: {}", rep.oracle.iter().map(|c| c.name()).collect::<Vec<_>>().join(", ")) };
+            let by = |s: intervene_sim::Strategy| rep.win_rate_by_strategy.get(&s).map_or("-".into(), |p| format!("{:.2} ({})", p.rate, p.trials));
+            let ce = |c: Concept| rep.concept_errors.get(&c).map_or("-".into(), |e| format!("{e:.3}"));
+            s.push_str(&format!(
+                "| {} | {} | {:.3} [{:.3}, {:.3}] | {} | {} | {} | {} | {} | {} | {} | {} |\n",
+                r.model,
+                iv,
+                rep.win_rate.rate,
+                rep.win_rate.low,
+                rep.win_rate.high,
+                by(intervene_sim::Strategy::Left),
+                by(intervene_sim::Strategy::Right),
+                by(intervene_sim::Strategy::Random),
+                ce(Concept::Range),
+                ce(Concept::Strategy),
+                ce(Concept::Target),
+                ce(Concept::Orientation),
+                ce(Concept::Position)
+            ));
+        }
+    }
+    if let Some(p) = out.fisher_p_value {
+        s.push_str(&format!("\nFisher's exact test on the two models' win rates (no intervention): p = {p:.4}\n"));
+    }
+    s.push_str("\nConcept errors are of the predicted concepts: 1 - accuracy for Range, Strategy, Target; mean squared error for Orientation (radians) and Position (scaled).\n");
+    s
+}

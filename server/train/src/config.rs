@@ -1,0 +1,150 @@
+//! The training configuration, saved beside every checkpoint (`trainer.json`).
+//!
+//! Defaults: the paper's (appendix E, game.md section 9) where it gives them, that is learning
+//! rate 1e-3 -> 1e-4 and entropy coefficient 0.1 -> 0.01, both linear over 10M steps, LSTM
+//! sequences of 50, batches of 10240 steps, minibatches of 32 sequences x 50 = 1600 samples,
+//! Adam (0.9, 0.999), concept loss coefficient 10, focal gamma 2; MAPPO's (marlbenchmark/on-policy
+//! `config.py`) for the rest: gamma 0.99, GAE lambda 0.95, clip 0.2 (also for the value), Huber
+//! value loss with delta 10, value coefficient 1, global gradient norm 10, Adam epsilon 1e-5,
+//! ValueNorm beta 0.99999. Epochs: 5 (MAPPO's guidance is 5-15; fewer for speed on 2 CPU cores).
+//! A "step" is one defender's step (one sample): a 2v2 env step is two steps.
+
+use intervene_policy::ModelConfig;
+use intervene_sim::{GameConfig, Teams};
+use serde::{Deserialize, Serialize};
+
+/// Everything a training run depends on.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    /// Team sizes, such as `2v2`.
+    pub teams: String,
+    /// The game's rules (a complete profile).
+    pub game: GameConfig,
+    /// The model's shape.
+    pub model: ModelConfig,
+    /// Seed of the environments, the initialisation and the action sampling.
+    pub seed: u64,
+    /// Steps (samples) to train for.
+    pub total_steps: u64,
+    /// Horizon of the linear learning-rate and entropy schedules (the paper's 10M).
+    pub schedule_steps: u64,
+    /// Samples per iteration (rollout batch).
+    pub batch_steps: usize,
+    /// Rollout length per iteration, which is also the replayed sequence length.
+    pub seq_len: usize,
+    /// Sequences per minibatch.
+    pub minibatch_seqs: usize,
+    /// Passes over each batch.
+    pub epochs: usize,
+    /// Learning rate `[start, end]`.
+    pub lr: [f64; 2],
+    /// Entropy coefficient `[start, end]`.
+    pub entropy_coef: [f64; 2],
+    /// Discount.
+    pub gamma: f32,
+    /// GAE lambda.
+    pub gae_lambda: f32,
+    /// PPO ratio clip.
+    pub clip: f64,
+    /// Value clip (normalised units).
+    pub value_clip: f64,
+    /// Value loss coefficient.
+    pub value_coef: f64,
+    /// Huber delta of the value loss.
+    pub huber_delta: f64,
+    /// Global gradient-norm clip.
+    pub max_grad_norm: f64,
+    /// Concept loss coefficient.
+    pub concept_coef: f64,
+    /// Focal loss gamma.
+    pub focal_gamma: f64,
+    /// Adam betas.
+    pub adam_betas: [f32; 2],
+    /// Adam epsilon.
+    pub adam_eps: f32,
+    /// ValueNorm moving-average weight.
+    pub value_norm_beta: f64,
+    /// Evaluate (and keep the best checkpoint) every this many iterations; 0 never.
+    pub eval_every: u64,
+    /// Episodes per evaluation.
+    pub eval_episodes: u64,
+    /// Save `latest` every this many iterations.
+    pub checkpoint_every: u64,
+}
+
+impl TrainConfig {
+    /// The defaults for a model on a game.
+    pub fn new(teams: Teams, game: GameConfig, model: ModelConfig) -> Self {
+        Self {
+            teams: teams.to_string(),
+            game,
+            model,
+            seed: 0,
+            total_steps: 10_000_000,
+            schedule_steps: 10_000_000,
+            batch_steps: 10_240,
+            seq_len: 50,
+            minibatch_seqs: 32,
+            epochs: 5,
+            lr: [1e-3, 1e-4],
+            entropy_coef: [0.1, 0.01],
+            gamma: 0.99,
+            gae_lambda: 0.95,
+            clip: 0.2,
+            value_clip: 0.2,
+            value_coef: 1.0,
+            huber_delta: 10.0,
+            max_grad_norm: 10.0,
+            concept_coef: 10.0,
+            focal_gamma: 2.0,
+            adam_betas: [0.9, 0.999],
+            adam_eps: 1e-5,
+            value_norm_beta: 0.99999,
+            eval_every: 10,
+            eval_episodes: 100,
+            checkpoint_every: 5,
+        }
+    }
+
+    /// Team sizes.
+    pub fn teams(&self) -> Result<Teams, String> {
+        self.teams.parse()
+    }
+
+    /// Environments stepped together: enough rows (env x defender) of `seq_len` to fill a batch.
+    pub fn n_envs(&self) -> usize {
+        let nd = self.teams().map_or(1, |t| t.defenders);
+        self.batch_steps.div_ceil(self.seq_len * nd).max(1)
+    }
+
+    /// A linear schedule's value after `steps`.
+    pub fn schedule(range: [f64; 2], steps: u64, horizon: u64) -> f64 {
+        let f = (steps as f64 / horizon.max(1) as f64).min(1.0);
+        range[0] + (range[1] - range[0]) * f
+    }
+
+    /// Checks the numbers make a run; the error names the field.
+    pub fn validate(&self) -> Result<(), String> {
+        let teams = self.teams().map_err(|e| format!("teams: {e}"))?;
+        self.game.validate().map_err(|e| e.to_string())?;
+        self.model.validate().map_err(|e| format!("model: {e}"))?;
+        if self.model.n_opponents != teams.attackers || self.model.obs_len != 7 * teams.total() {
+            return Err(format!("model: built for {} opponents and observations of {}, but the game is {teams}", self.model.n_opponents, self.model.obs_len));
+        }
+        let positive = [("batch_steps", self.batch_steps), ("seq_len", self.seq_len), ("minibatch_seqs", self.minibatch_seqs), ("epochs", self.epochs)];
+        if let Some((name, _)) = positive.iter().find(|(_, v)| *v == 0) {
+            return Err(format!("{name} must be at least 1"));
+        }
+        if !(0.0..=1.0).contains(&self.gamma) || !(0.0..=1.0).contains(&self.gae_lambda) {
+            return Err("gamma and gae_lambda must lie in [0, 1]".into());
+        }
+        if self.lr.iter().any(|&x| !(x > 0.0 && x.is_finite())) {
+            return Err("lr must be positive".into());
+        }
+        if self.clip <= 0.0 || self.value_clip <= 0.0 || self.max_grad_norm <= 0.0 || self.huber_delta <= 0.0 {
+            return Err("clip, value_clip, max_grad_norm and huber_delta must be positive".into());
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,23 @@
+//! Training and evaluation of the concept policy models (paper Section 5.2, appendices B, C, E).
+//!
+//! - [`config`]: every hyperparameter, saved beside each checkpoint;
+//! - [`ppo`]: recurrent MAPPO with the concept loss (rollout, GAE, update);
+//! - [`gae`], [`valuenorm`]: advantage estimation and return normalisation;
+//! - [`run`]: the training loop with checkpoints, resume, best-by-evaluation and metrics files;
+//! - [`eval`]: win rates, intervened win rates and concept errors over fixed seeds;
+//! - [`plot`]: learning curves as SVG.
+
+#![warn(missing_docs)]
+
+pub mod config;
+pub mod eval;
+pub mod gae;
+pub mod plot;
+pub mod ppo;
+pub mod run;
+pub mod valuenorm;
+
+pub use config::TrainConfig;
+pub use eval::{evaluate, EvalReport, EvalSpec};
+pub use ppo::{IterationMetrics, Ppo};
+pub use run::{train, MetricsLine, Observer, RunEnd};

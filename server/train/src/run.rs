@@ -1,0 +1,201 @@
+//! The training loop around [`Ppo`]: a run folder with its config, metrics, checkpoints and
+//! learning curves; resume; the best checkpoint by evaluation win rate (the paper kept the best
+//! checkpoint, appendix B); a clean stop on request (Ctrl-C) that saves first.
+//!
+//! Run folder:
+//! - `config.json`: the [`TrainConfig`];
+//! - `metrics.jsonl`: one [`IterationMetrics`] per iteration (plus `eval_win_rate` when evaluated);
+//! - `latest/`: policy (`model.json`, `weights.bpk`), `optimizer.bpk`, `state.json` (iteration,
+//!   steps, ValueNorm, best win rate), replaced atomically;
+//! - `best/`: the policy with the best evaluation win rate, and its `eval.json`;
+//! - `curves.svg`: the learning curves, rewritten at every checkpoint and at the end.
+
+use crate::config::TrainConfig;
+use crate::eval::{evaluate, EvalSpec};
+use crate::plot::learning_curves_svg;
+use crate::ppo::{IterationMetrics, Ppo};
+use crate::valuenorm::ValueNorm;
+use anyhow::{bail, Context, Result};
+use burn::optim::record::OptimizerRecord;
+use burn::optim::AdamConfig;
+use burn::tensor::Device;
+use intervene_policy::agent::Sampling;
+use intervene_policy::{load_policy, save_policy, ConceptPolicy};
+use intervene_sim::StrategyChoice;
+use serde::{Deserialize, Serialize};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+
+/// Seed of the evaluation episodes used to pick the best checkpoint (distinct from training's).
+pub const SELECTION_SEED: u64 = 0x5e1ec7;
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RunState {
+    iteration: u64,
+    global_step: u64,
+    value_norm: ValueNorm,
+    best_win_rate: Option<f64>,
+}
+
+/// One line of `metrics.jsonl`.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct MetricsLine {
+    /// The iteration's figures.
+    #[serde(flatten)]
+    pub metrics: IterationMetrics,
+    /// Evaluation win rate, on the iterations that evaluated.
+    #[serde(default)]
+    pub eval_win_rate: Option<f64>,
+}
+
+/// How a run ended.
+#[derive(Clone, Debug, PartialEq)]
+pub enum RunEnd {
+    /// `total_steps` reached.
+    Finished,
+    /// Stopped on request, after saving.
+    Interrupted,
+}
+
+/// Called after every iteration (progress bars, Rerun, ...).
+pub trait Observer {
+    /// One iteration is done.
+    fn iteration(&mut self, line: &MetricsLine, config: &TrainConfig);
+}
+
+/// Runs (or, with `resume`, continues) a training run in `dir`.
+pub fn train(dir: &Path, config: Option<TrainConfig>, resume: bool, device: &Device, stop: &AtomicBool, observer: &mut dyn Observer) -> Result<RunEnd> {
+    let (mut ppo, mut best) = if resume {
+        let (ppo, best) = load_run(dir, config.map(|c| c.total_steps), device)?;
+        (ppo, best)
+    } else {
+        let config = config.context("a new run needs a config")?;
+        if dir.join("latest").exists() {
+            bail!("{} already holds a run; pass --resume to continue it, or choose another folder", dir.display());
+        }
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        std::fs::write(dir.join("config.json"), serde_json::to_string_pretty(&config)?)?;
+        std::fs::write(dir.join("metrics.jsonl"), "")?;
+        device.seed(config.seed);
+        let policy = ConceptPolicy::init(config.model.clone(), device);
+        (Ppo::new(config, policy, device, None)?, None)
+    };
+    let mut metrics_file = std::fs::OpenOptions::new().append(true).create(true).open(dir.join("metrics.jsonl"))?;
+    loop {
+        if ppo.global_step >= ppo.config.total_steps {
+            save_checkpoint(dir, &ppo, best)?;
+            write_curves(dir)?;
+            return Ok(RunEnd::Finished);
+        }
+        if stop.load(Ordering::SeqCst) {
+            save_checkpoint(dir, &ppo, best)?;
+            write_curves(dir)?;
+            return Ok(RunEnd::Interrupted);
+        }
+        let metrics = ppo.iterate();
+        let mut line = MetricsLine { metrics, eval_win_rate: None };
+        let cfg = ppo.config.clone();
+        if cfg.eval_every > 0 && ppo.iteration % cfg.eval_every == 0 {
+            let report = evaluate(&ppo.policy, &selection_spec(&cfg)?, &device.clone().inner())?;
+            line.eval_win_rate = Some(report.win_rate.rate);
+            if best.is_none_or(|b| report.win_rate.rate > b) {
+                best = Some(report.win_rate.rate);
+                let best_dir = dir.join("best");
+                save_policy(&best_dir, &ppo.policy)?;
+                std::fs::write(best_dir.join("eval.json"), serde_json::to_string_pretty(&serde_json::json!({"iteration": ppo.iteration, "global_step": ppo.global_step, "report": report}))?)?;
+            }
+        }
+        writeln!(metrics_file, "{}", serde_json::to_string(&line)?)?;
+        metrics_file.flush()?;
+        observer.iteration(&line, &cfg);
+        if cfg.checkpoint_every > 0 && ppo.iteration % cfg.checkpoint_every == 0 {
+            save_checkpoint(dir, &ppo, best)?;
+            write_curves(dir)?;
+        }
+    }
+}
+
+/// The evaluation that picks the best checkpoint: the training game, sampled strategies, fixed seeds.
+fn selection_spec(cfg: &TrainConfig) -> Result<EvalSpec> {
+    Ok(EvalSpec {
+        game: cfg.game.clone(),
+        teams: cfg.teams().map_err(anyhow::Error::msg)?,
+        strategy: StrategyChoice::Sampled,
+        episodes: cfg.eval_episodes,
+        seed: SELECTION_SEED,
+        oracle: Vec::new(),
+        sampling: Sampling::Sample,
+    })
+}
+
+fn save_checkpoint(dir: &Path, ppo: &Ppo, best: Option<f64>) -> Result<()> {
+    let tmp = dir.join("latest.tmp");
+    let _ = std::fs::remove_dir_all(&tmp);
+    save_policy(&tmp, &ppo.policy)?;
+    ppo.optim.to_record().save(tmp.join("optimizer.bpk")).map_err(|e| anyhow::anyhow!("saving the optimizer: {e}"))?;
+    let state = RunState { iteration: ppo.iteration, global_step: ppo.global_step, value_norm: ppo.value_norm.clone(), best_win_rate: best };
+    std::fs::write(tmp.join("state.json"), serde_json::to_string_pretty(&state)?)?;
+    // Swap in: latest -> latest.old, latest.tmp -> latest; a crash in between leaves latest.old.
+    let (latest, old) = (dir.join("latest"), dir.join("latest.old"));
+    let _ = std::fs::remove_dir_all(&old);
+    if latest.exists() {
+        std::fs::rename(&latest, &old)?;
+    }
+    std::fs::rename(&tmp, &latest)?;
+    let _ = std::fs::remove_dir_all(&old);
+    Ok(())
+}
+
+/// The checkpoint folder to resume from.
+fn latest_dir(dir: &Path) -> Result<PathBuf> {
+    for name in ["latest", "latest.old"] {
+        let p = dir.join(name);
+        if p.join("state.json").exists() {
+            return Ok(p);
+        }
+    }
+    bail!("{} holds no checkpoint to resume (no latest/state.json)", dir.display())
+}
+
+fn load_run(dir: &Path, total_steps: Option<u64>, device: &Device) -> Result<(Ppo, Option<f64>)> {
+    let text = std::fs::read_to_string(dir.join("config.json")).with_context(|| format!("reading {}/config.json", dir.display()))?;
+    let mut config: TrainConfig = serde_json::from_str(&text).with_context(|| format!("parsing {}/config.json", dir.display()))?;
+    if let Some(t) = total_steps {
+        config.total_steps = t;
+    }
+    let latest = latest_dir(dir)?;
+    let state: RunState = serde_json::from_str(&std::fs::read_to_string(latest.join("state.json"))?).context("parsing state.json")?;
+    let policy = load_policy(&latest, device)?;
+    anyhow::ensure!(policy.config == config.model, "the checkpoint's model differs from config.json's");
+    let record = OptimizerRecord::load(latest.join("optimizer.bpk")).map_err(|e| anyhow::anyhow!("loading the optimizer state: {e}"))?;
+    let optim = AdamConfig::new().with_beta_1(config.adam_betas[0]).with_beta_2(config.adam_betas[1]).with_epsilon(config.adam_eps).init().load_record(record);
+    truncate_metrics(&dir.join("metrics.jsonl"), state.iteration)?;
+    let ppo = Ppo::new(config, policy, device, Some((state.iteration, state.global_step, state.value_norm, optim)))?;
+    Ok((ppo, state.best_win_rate))
+}
+
+/// Keeps the metrics of iterations up to `iteration` (those after the checkpoint are redone).
+fn truncate_metrics(path: &Path, iteration: u64) -> Result<()> {
+    let lines = read_metrics(path)?;
+    let mut out = String::new();
+    for l in lines.iter().filter(|l| l.metrics.iteration <= iteration) {
+        out.push_str(&serde_json::to_string(l)?);
+        out.push('\n');
+    }
+    std::fs::write(path, out)?;
+    Ok(())
+}
+
+/// Reads `metrics.jsonl` (a torn last line, from a crash, is skipped).
+pub fn read_metrics(path: &Path) -> Result<Vec<MetricsLine>> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    Ok(text.lines().filter_map(|l| serde_json::from_str(l).ok()).collect())
+}
+
+fn write_curves(dir: &Path) -> Result<()> {
+    let lines = read_metrics(&dir.join("metrics.jsonl"))?;
+    std::fs::write(dir.join("curves.svg"), learning_curves_svg(&lines))?;
+    Ok(())
+}
