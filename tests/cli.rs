@@ -4,7 +4,10 @@ use std::path::PathBuf;
 use std::process::{Command, Output};
 
 fn intervene(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_intervene")).args(args).output().expect("the binary runs")
+    Command::new(env!("CARGO_BIN_EXE_intervene"))
+        .args(args)
+        .output()
+        .expect("the binary runs")
 }
 
 fn stdout(o: &Output) -> String {
@@ -35,7 +38,15 @@ fn every_subcommand_has_help() {
 
 #[test]
 fn rollout_prints_win_rate_with_interval_and_strategy_split() {
-    let o = intervene(&["rollout", "--policy", "heuristic", "--episodes", "60", "--seed", "3"]);
+    let o = intervene(&[
+        "rollout",
+        "--policy",
+        "heuristic",
+        "--episodes",
+        "60",
+        "--seed",
+        "3",
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let out = stdout(&o);
     assert!(out.contains("defender win rate"), "{out}");
@@ -48,28 +59,63 @@ fn rollout_prints_win_rate_with_interval_and_strategy_split() {
 
 #[test]
 fn rollout_json_summary_is_consistent() {
-    let o = intervene(&["rollout", "--policy", "noop", "--teams", "3v3", "--profile", "real", "-n", "40", "--json"]);
+    let o = intervene(&[
+        "rollout",
+        "--policy",
+        "noop",
+        "--teams",
+        "3v3",
+        "--profile",
+        "real",
+        "-n",
+        "40",
+        "--json",
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
     assert_eq!(v["episodes"], 40);
     assert_eq!(v["teams"], "3v3");
     assert_eq!(v["profile"], "real");
-    let by: u64 = v["by_strategy"].as_array().unwrap().iter().map(|r| r["win_rate"]["trials"].as_u64().unwrap()).sum();
+    let by: u64 = v["by_strategy"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r["win_rate"]["trials"].as_u64().unwrap())
+        .sum();
     assert_eq!(by, 40);
-    let ends = v["fort_reached"].as_u64().unwrap() + v["all_tagged"].as_u64().unwrap() + v["time_limit"].as_u64().unwrap();
+    let ends = v["fort_reached"].as_u64().unwrap()
+        + v["all_tagged"].as_u64().unwrap()
+        + v["time_limit"].as_u64().unwrap();
     assert_eq!(ends, 40);
     let rate = v["win_rate"]["rate"].as_f64().unwrap();
-    assert!(v["win_rate"]["low"].as_f64().unwrap() <= rate && rate <= v["win_rate"]["high"].as_f64().unwrap());
+    assert!(
+        v["win_rate"]["low"].as_f64().unwrap() <= rate
+            && rate <= v["win_rate"]["high"].as_f64().unwrap()
+    );
 }
 
 #[test]
 fn rollout_writes_every_step_as_json_lines() {
     let path = scratch("steps.jsonl");
-    let o = intervene(&["rollout", "--policy", "heuristic", "-n", "3", "--strategy", "left", "--steps", path.to_str().unwrap(), "--json"]);
+    let o = intervene(&[
+        "rollout",
+        "--policy",
+        "heuristic",
+        "-n",
+        "3",
+        "--strategy",
+        "left",
+        "--steps",
+        path.to_str().unwrap(),
+        "--json",
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let summary: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
     let text = std::fs::read_to_string(&path).unwrap();
-    let lines: Vec<serde_json::Value> = text.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let lines: Vec<serde_json::Value> = text
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
     // One line per step plus the spawn, per episode.
     let mean_len = summary["mean_length"].as_f64().unwrap();
     assert_eq!(lines.len() as f64, 3.0 * mean_len + 3.0);
@@ -77,11 +123,21 @@ fn rollout_writes_every_step_as_json_lines() {
     assert_eq!(first["step"], 0);
     assert_eq!(first["strategy"], "left");
     assert_eq!(first["agents"].as_array().unwrap().len(), 4);
-    for key in ["pos", "vel", "heading", "alive", "chosen", "executed", "tag"] {
+    for key in [
+        "pos", "vel", "heading", "alive", "chosen", "executed", "tag",
+    ] {
         assert!(first["agents"][0].get(key).is_some(), "agent field {key}");
     }
     assert_eq!(first["concepts"][0]["nodes"].as_array().unwrap().len(), 13);
-    for key in ["orientation", "miss", "tagged", "lose", "tag", "win", "total"] {
+    for key in [
+        "orientation",
+        "miss",
+        "tagged",
+        "lose",
+        "tag",
+        "win",
+        "total",
+    ] {
         assert!(first["rewards"][0].get(key).is_some(), "reward term {key}");
     }
     let ends: Vec<&serde_json::Value> = lines.iter().filter(|l| !l["outcome"].is_null()).collect();
@@ -91,11 +147,17 @@ fn rollout_writes_every_step_as_json_lines() {
 
 #[test]
 fn rollout_to_stdout_keeps_the_summary_on_stderr_and_is_repeatable() {
-    let run = |seed: &str| intervene(&["rollout", "--policy", "random", "-n", "2", "--seed", seed, "--steps", "-"]);
+    let run = |seed: &str| {
+        intervene(&[
+            "rollout", "--policy", "random", "-n", "2", "--seed", seed, "--steps", "-",
+        ])
+    };
     let (a, b, c) = (run("5"), run("5"), run("6"));
     assert!(a.status.success());
     assert!(stderr(&a).contains("defender win rate"));
-    assert!(stdout(&a).lines().all(|l| serde_json::from_str::<serde_json::Value>(l).is_ok()));
+    assert!(stdout(&a)
+        .lines()
+        .all(|l| serde_json::from_str::<serde_json::Value>(l).is_ok()));
     assert_eq!(a.stdout, b.stdout, "same seed, same episodes");
     assert_ne!(a.stdout, c.stdout);
 }
@@ -105,8 +167,14 @@ fn bad_inputs_get_clear_errors() {
     let bad_config = scratch("bad.json");
     std::fs::write(&bad_config, r#"{"world": {"dt": -1}}"#).unwrap();
     for (args, needle) in [
-        (vec!["rollout", "--config", bad_config.to_str().unwrap()], "world.dt"),
-        (vec!["rollout", "--config", "/nonexistent/game.json"], "cannot read"),
+        (
+            vec!["rollout", "--config", bad_config.to_str().unwrap()],
+            "world.dt",
+        ),
+        (
+            vec!["rollout", "--config", "/nonexistent/game.json"],
+            "cannot read",
+        ),
         (vec!["rollout", "--teams", "2x2"], "should look like 2v2"),
         (vec!["rollout", "--profile", "moon"], "unknown profile"),
         (vec!["rollout", "--policy", "clever"], "unknown defender"),
@@ -138,7 +206,11 @@ fn shipped_config_files_match_the_built_in_profiles() {
         let file = root.join(format!("assets/configs/{profile}.json"));
         let shipped = intervene(&["config", "--file", file.to_str().unwrap()]);
         assert!(shipped.status.success(), "{}", stderr(&shipped));
-        assert_eq!(stdout(&shipped), stdout(&intervene(&["config", "--profile", profile])), "{profile}");
+        assert_eq!(
+            stdout(&shipped),
+            stdout(&intervene(&["config", "--profile", profile])),
+            "{profile}"
+        );
     }
 }
 
@@ -148,5 +220,10 @@ fn calibrate_prints_the_table() {
     assert!(o.status.success(), "{}", stderr(&o));
     let out = stdout(&o);
     assert!(out.contains("| profile | teams | noop | random | spin-tag | heuristic |"));
-    assert_eq!(out.lines().filter(|l| l.starts_with("| sim ") || l.starts_with("| real ")).count(), 6);
+    assert_eq!(
+        out.lines()
+            .filter(|l| l.starts_with("| sim ") || l.starts_with("| real "))
+            .count(),
+        6
+    );
 }

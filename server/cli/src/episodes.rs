@@ -96,7 +96,13 @@ impl Summary {
             by_strategy: Strategy::ALL
                 .iter()
                 .filter(|s| t.by_strategy[s.index()].0 > 0)
-                .map(|s| StrategyRow { strategy: s.name(), win_rate: Proportion::wilson(t.by_strategy[s.index()].1, t.by_strategy[s.index()].0) })
+                .map(|s| StrategyRow {
+                    strategy: s.name(),
+                    win_rate: Proportion::wilson(
+                        t.by_strategy[s.index()].1,
+                        t.by_strategy[s.index()].0,
+                    ),
+                })
                 .collect(),
             fort_reached: t.by_outcome[Outcome::FortReached as usize],
             all_tagged: t.by_outcome[Outcome::AllTagged as usize],
@@ -105,10 +111,22 @@ impl Summary {
     }
 
     fn print(&self, out: &mut dyn Write) -> std::io::Result<()> {
-        writeln!(out, "{} defenders, {} on {}, attackers {}: {} episodes", self.policy, self.teams, self.profile, self.strategy, self.episodes)?;
-        writeln!(out, "defender win rate  {} (95% Wilson interval)", self.win_rate)?;
+        writeln!(
+            out,
+            "{} defenders, {} on {}, attackers {}: {} episodes",
+            self.policy, self.teams, self.profile, self.strategy, self.episodes
+        )?;
+        writeln!(
+            out,
+            "defender win rate  {} (95% Wilson interval)",
+            self.win_rate
+        )?;
         writeln!(out, "mean episode length {:.1} steps", self.mean_length)?;
-        writeln!(out, "outcomes: fort reached {}, all tagged {}, time limit {}", self.fort_reached, self.all_tagged, self.time_limit)?;
+        writeln!(
+            out,
+            "outcomes: fort reached {}, all tagged {}, time limit {}",
+            self.fort_reached, self.all_tagged, self.time_limit
+        )?;
         for row in &self.by_strategy {
             writeln!(out, "  vs {:<6} {}", row.strategy, row.win_rate)?;
         }
@@ -117,7 +135,12 @@ impl Summary {
 }
 
 /// Runs episodes `range` of `spec`, calling `on_step` after the reset and after every step.
-fn run_episodes(spec: &RolloutSpec, range: std::ops::Range<u64>, mut on_step: impl FnMut(&Env, u64) -> Result<()>, progress: &ProgressBar) -> Result<Tally> {
+fn run_episodes(
+    spec: &RolloutSpec,
+    range: std::ops::Range<u64>,
+    mut on_step: impl FnMut(&Env, u64) -> Result<()>,
+    progress: &ProgressBar,
+) -> Result<Tally> {
     let mut env = Env::new(spec.cfg.clone(), spec.teams, spec.strategy)?;
     let mut actions = vec![Action::Noop; spec.teams.defenders];
     let mut tally = Tally::default();
@@ -142,7 +165,10 @@ fn run_episodes(spec: &RolloutSpec, range: std::ops::Range<u64>, mut on_step: im
 
 fn progress_bar(len: u64) -> ProgressBar {
     let bar = ProgressBar::new(len);
-    bar.set_style(ProgressStyle::with_template("{bar:40} {pos}/{len} episodes  {per_sec}  eta {eta}").expect("valid template"));
+    bar.set_style(
+        ProgressStyle::with_template("{bar:40} {pos}/{len} episodes  {per_sec}  eta {eta}")
+            .expect("valid template"),
+    );
     bar
 }
 
@@ -152,8 +178,12 @@ pub fn rollout(spec: &RolloutSpec, steps: Option<&Path>, json: bool) -> Result<(
     let to_stdout = steps.is_some_and(|p| p == Path::new("-"));
     let mut sink: Option<Box<dyn Write>> = match steps {
         None => None,
-        Some(p) if p == Path::new("-") => Some(Box::new(std::io::BufWriter::new(std::io::stdout().lock()))),
-        Some(p) => Some(Box::new(std::io::BufWriter::new(std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?))),
+        Some(p) if p == Path::new("-") => {
+            Some(Box::new(std::io::BufWriter::new(std::io::stdout().lock())))
+        }
+        Some(p) => Some(Box::new(std::io::BufWriter::new(
+            std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?,
+        ))),
     };
     let tally = run_episodes(
         spec,
@@ -172,7 +202,11 @@ pub fn rollout(spec: &RolloutSpec, steps: Option<&Path>, json: bool) -> Result<(
         w.flush().context("writing the steps")?;
     }
     let summary = Summary::new(spec, &tally);
-    let mut out: Box<dyn Write> = if to_stdout { Box::new(std::io::stderr()) } else { Box::new(std::io::stdout()) };
+    let mut out: Box<dyn Write> = if to_stdout {
+        Box::new(std::io::stderr())
+    } else {
+        Box::new(std::io::stdout())
+    };
     if json {
         writeln!(out, "{}", serde_json::to_string_pretty(&summary)?)?;
     } else {
@@ -192,7 +226,10 @@ fn rollout_parallel(spec: &RolloutSpec, bar: &ProgressBar) -> Result<Tally> {
                 s.spawn(move || run_episodes(spec, range, |_, _| Ok(()), bar))
             })
             .collect();
-        handles.into_iter().map(|h| h.join().expect("rollout thread panicked")).collect()
+        handles
+            .into_iter()
+            .map(|h| h.join().expect("rollout thread panicked"))
+            .collect()
     });
     let mut tally = Tally::default();
     for p in parts {
@@ -205,26 +242,43 @@ fn rollout_parallel(spec: &RolloutSpec, bar: &ProgressBar) -> Result<Tally> {
 pub fn calibrate(episodes: u64, seed: u64) -> Result<()> {
     let profiles = ["sim", "real"];
     let teams = [Teams::equal(2), Teams::equal(3), Teams::equal(5)];
-    let bar = progress_bar(episodes * (profiles.len() * teams.len() * DefenderKind::ALL.len()) as u64);
+    let bar =
+        progress_bar(episodes * (profiles.len() * teams.len() * DefenderKind::ALL.len()) as u64);
     let mut rows = Vec::new();
     for profile in profiles {
         for t in teams {
             let mut cells = Vec::new();
             for policy in DefenderKind::ALL {
-                let spec = RolloutSpec { cfg: GameConfig::profile(profile)?, teams: t, strategy: StrategyChoice::Sampled, policy, episodes, seed };
+                let spec = RolloutSpec {
+                    cfg: GameConfig::profile(profile)?,
+                    teams: t,
+                    strategy: StrategyChoice::Sampled,
+                    policy,
+                    episodes,
+                    seed,
+                };
                 let tally = rollout_parallel(&spec, &bar)?;
-                cells.push((Proportion::wilson(tally.wins, tally.episodes), tally.steps as f64 / tally.episodes.max(1) as f64));
+                cells.push((
+                    Proportion::wilson(tally.wins, tally.episodes),
+                    tally.steps as f64 / tally.episodes.max(1) as f64,
+                ));
             }
             rows.push((profile, t, cells));
         }
     }
     bar.finish_and_clear();
     println!("Defender win rate over {episodes} episodes per cell (95% Wilson interval; mean episode length in steps), attackers sampled, seed {seed}.\n");
-    let header: Vec<String> = DefenderKind::ALL.iter().map(|k| k.name().to_string()).collect();
+    let header: Vec<String> = DefenderKind::ALL
+        .iter()
+        .map(|k| k.name().to_string())
+        .collect();
     println!("| profile | teams | {} |", header.join(" | "));
     println!("|---|---|{}", "---|".repeat(header.len()));
     for (profile, t, cells) in rows {
-        let cells: Vec<String> = cells.iter().map(|(p, len)| format!("{:.3} [{:.3}, {:.3}] ({len:.0})", p.rate, p.low, p.high)).collect();
+        let cells: Vec<String> = cells
+            .iter()
+            .map(|(p, len)| format!("{:.3} [{:.3}, {:.3}] ({len:.0})", p.rate, p.low, p.high))
+            .collect();
         println!("| {profile} | {t} | {} |", cells.join(" | "));
     }
     Ok(())

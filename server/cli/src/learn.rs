@@ -64,8 +64,10 @@ impl Observer for Bar {
 
 /// Runs `intervene train`.
 pub fn train(req: TrainRequest) -> Result<()> {
-    let config = if req.resume {
-        None
+    let start = if req.resume {
+        intervene_train::Start::Resume {
+            total_steps: req.steps,
+        }
     } else {
         let obs_len = 7 * req.teams.total();
         let mut model = ModelConfig::variant(req.model, obs_len, req.teams.attackers);
@@ -75,20 +77,27 @@ pub fn train(req: TrainRequest) -> Result<()> {
         let mut cfg = TrainConfig::new(req.teams, req.game.clone(), model);
         if let Some(path) = &req.config {
             let mut doc = serde_json::to_value(&cfg)?;
-            let patch: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?)
-                .with_context(|| format!("parsing {}", path.display()))?;
-            let serde_json::Value::Object(p) = patch else { bail!("{}: expected a JSON object", path.display()) };
+            let patch: serde_json::Value = serde_json::from_str(
+                &std::fs::read_to_string(path)
+                    .with_context(|| format!("reading {}", path.display()))?,
+            )
+            .with_context(|| format!("parsing {}", path.display()))?;
+            let serde_json::Value::Object(p) = patch else {
+                bail!("{}: expected a JSON object", path.display())
+            };
             for (k, v) in p {
                 doc[k] = v;
             }
-            cfg = serde_json::from_value(doc).with_context(|| format!("{}: not a training config", path.display()))?;
+            cfg = serde_json::from_value(doc)
+                .with_context(|| format!("{}: not a training config", path.display()))?;
         }
         cfg.seed = req.seed;
         if let Some(s) = req.steps {
             cfg.total_steps = s;
         }
-        cfg.validate().map_err(|e| anyhow::anyhow!("invalid training config: {e}"))?;
-        Some(cfg)
+        cfg.validate()
+            .map_err(|e| anyhow::anyhow!("invalid training config: {e}"))?;
+        intervene_train::Start::New(cfg)
     };
     let stop = Arc::new(AtomicBool::new(false));
     let flag = stop.clone();
@@ -99,14 +108,30 @@ pub fn train(req: TrainRequest) -> Result<()> {
         }
     })
     .context("installing the Ctrl-C handler")?;
-    let bar = ProgressBar::new(config.as_ref().map_or(1, |c| c.total_steps));
-    bar.set_style(ProgressStyle::with_template("{bar:30} {human_pos}/{human_len} steps  {per_sec}  eta {eta}  {msg}").expect("valid template"));
+    let bar = ProgressBar::new(match &start {
+        intervene_train::Start::New(c) => c.total_steps,
+        intervene_train::Start::Resume { .. } => 1,
+    });
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{bar:30} {human_pos}/{human_len} steps  {per_sec}  eta {eta}  {msg}",
+        )
+        .expect("valid template"),
+    );
     let mut observer = Bar { bar: bar.clone() };
-    let end = intervene_train::train(&req.out, config, req.resume, &req.device, &stop, &mut observer)?;
+    let end = intervene_train::train(&req.out, start, &req.device, &stop, &mut observer)?;
     bar.finish();
     match end {
-        RunEnd::Finished => println!("finished: {} (best policy in {}/best, curves in {}/curves.svg)", req.out.display(), req.out.display(), req.out.display()),
-        RunEnd::Interrupted => println!("interrupted: checkpoint saved; continue with `intervene train --out {} --resume`", req.out.display()),
+        RunEnd::Finished => println!(
+            "finished: {} (best policy in {}/best, curves in {}/curves.svg)",
+            req.out.display(),
+            req.out.display(),
+            req.out.display()
+        ),
+        RunEnd::Interrupted => println!(
+            "interrupted: checkpoint saved; continue with `intervene train --out {} --resume`",
+            req.out.display()
+        ),
     }
     Ok(())
 }
@@ -118,7 +143,10 @@ pub fn resolve_checkpoint(path: &Path) -> Result<PathBuf> {
             return Ok(candidate);
         }
     }
-    bail!("{} is not a checkpoint (no model.json in it, nor in its best/ or latest/)", path.display())
+    bail!(
+        "{} is not a checkpoint (no model.json in it, nor in its best/ or latest/)",
+        path.display()
+    )
 }
 
 /// What `intervene eval` was asked.
@@ -168,7 +196,10 @@ pub fn eval(req: EvalRequest) -> Result<()> {
     for path in &req.checkpoints {
         let dir = resolve_checkpoint(path)?;
         let model = load_model_config(&dir)?;
-        let teams = Teams { defenders: model.obs_len / 7 - model.n_opponents, attackers: model.n_opponents };
+        let teams = Teams {
+            defenders: model.obs_len / 7 - model.n_opponents,
+            attackers: model.n_opponents,
+        };
         let policy = load_policy(&dir, &req.device)?;
         let spec = |oracle: Vec<Concept>| EvalSpec {
             game: req.game.clone(),
@@ -177,30 +208,59 @@ pub fn eval(req: EvalRequest) -> Result<()> {
             episodes: req.episodes,
             seed: req.seed,
             oracle,
-            sampling: if req.greedy { Sampling::Greedy } else { Sampling::Sample },
+            sampling: if req.greedy {
+                Sampling::Greedy
+            } else {
+                Sampling::Sample
+            },
         };
         let plain = evaluate(&policy, &spec(Vec::new()), &req.device)?;
         let mut intervened = Vec::new();
-        for o in req.oracles.iter().filter(|o| !o.is_empty() && !model.concepts.is_empty()) {
-            let usable: Vec<Concept> = o.iter().copied().filter(|c| model.concepts.contains(c)).collect();
+        for o in req
+            .oracles
+            .iter()
+            .filter(|o| !o.is_empty() && !model.concepts.is_empty())
+        {
+            let usable: Vec<Concept> = o
+                .iter()
+                .copied()
+                .filter(|c| model.concepts.contains(c))
+                .collect();
             if !usable.is_empty() {
                 intervened.push(evaluate(&policy, &spec(usable), &req.device)?);
             }
         }
-        results.push(CheckpointResult { checkpoint: dir.display().to_string(), model: format!("{} {teams}", model.variant), plain, intervened });
+        results.push(CheckpointResult {
+            checkpoint: dir.display().to_string(),
+            model: format!("{} {teams}", model.variant),
+            plain,
+            intervened,
+        });
     }
     let fisher_p_value = if results.len() == 2 {
-        let w = |r: &EvalReport| (r.win_rate.successes, r.win_rate.trials - r.win_rate.successes);
+        let w = |r: &EvalReport| {
+            (
+                r.win_rate.successes,
+                r.win_rate.trials - r.win_rate.successes,
+            )
+        };
         let ((a, b), (c, d)) = (w(&results[0].plain), w(&results[1].plain));
         Some(fisher_exact(a, b, c, d))
     } else {
         None
     };
-    let out = EvalOutput { profile: req.game.profile.clone(), episodes: req.episodes, seed: req.seed, results, fisher_p_value };
+    let out = EvalOutput {
+        profile: req.game.profile.clone(),
+        episodes: req.episodes,
+        seed: req.seed,
+        results,
+        fisher_p_value,
+    };
     let md = markdown(&out);
     print!("{md}");
     if let Some(p) = &req.json {
-        std::fs::write(p, serde_json::to_string_pretty(&out)?).with_context(|| format!("writing {}", p.display()))?;
+        std::fs::write(p, serde_json::to_string_pretty(&out)?)
+            .with_context(|| format!("writing {}", p.display()))?;
     }
     if let Some(p) = &req.markdown {
         std::fs::write(p, &md).with_context(|| format!("writing {}", p.display()))?;
@@ -209,14 +269,36 @@ pub fn eval(req: EvalRequest) -> Result<()> {
 }
 
 fn markdown(out: &EvalOutput) -> String {
-    let mut s = format!("Evaluation on `{}`, {} episodes per row, episode seeds from {}.\n\n", out.profile, out.episodes, out.seed);
+    let mut s = format!(
+        "Evaluation on `{}`, {} episodes per row, episode seeds from {}.\n\n",
+        out.profile, out.episodes, out.seed
+    );
     s.push_str("| model | intervention | win rate [95% CI] | vs left | vs right | vs random | Range | Strategy | Target | Orientation | Position |\n");
     s.push_str("|---|---|---|---|---|---|---|---|---|---|---|\n");
     for r in &out.results {
         for rep in std::iter::once(&r.plain).chain(&r.intervened) {
-            let iv = if rep.oracle.is_empty() { "none".to_string() } else { format!("oracle: {}", rep.oracle.iter().map(|c| c.name()).collect::<Vec<_>>().join(", ")) };
-            let by = |s: intervene_sim::Strategy| rep.win_rate_by_strategy.get(&s).map_or("-".into(), |p| format!("{:.2} ({})", p.rate, p.trials));
-            let ce = |c: Concept| rep.concept_errors.get(&c).map_or("-".into(), |e| format!("{e:.3}"));
+            let iv = if rep.oracle.is_empty() {
+                "none".to_string()
+            } else {
+                format!(
+                    "oracle: {}",
+                    rep.oracle
+                        .iter()
+                        .map(|c| c.name())
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                )
+            };
+            let by = |s: intervene_sim::Strategy| {
+                rep.win_rate_by_strategy
+                    .get(&s)
+                    .map_or("-".into(), |p| format!("{:.2} ({})", p.rate, p.trials))
+            };
+            let ce = |c: Concept| {
+                rep.concept_errors
+                    .get(&c)
+                    .map_or("-".into(), |e| format!("{e:.3}"))
+            };
             s.push_str(&format!(
                 "| {} | {} | {:.3} [{:.3}, {:.3}] | {} | {} | {} | {} | {} | {} | {} | {} |\n",
                 r.model,
@@ -236,7 +318,9 @@ fn markdown(out: &EvalOutput) -> String {
         }
     }
     if let Some(p) = out.fisher_p_value {
-        s.push_str(&format!("\nFisher's exact test on the two models' win rates (no intervention): p = {p:.4}\n"));
+        s.push_str(&format!(
+            "\nFisher's exact test on the two models' win rates (no intervention): p = {p:.4}\n"
+        ));
     }
     s.push_str("\nConcept errors are of the predicted concepts: 1 - accuracy for Range, Strategy, Target; mean squared error for Orientation (radians) and Position (scaled).\n");
     s

@@ -23,6 +23,8 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
+    /// Serve the intervention dashboard: watch episodes, force concepts, compare twins (open the printed address).
+    Serve(ServeArgs),
     /// Run episodes headless with a reference defender; print the win rate and, optionally, every step as JSON lines.
     Rollout(RolloutArgs),
     /// Run every reference defender on 2v2, 3v3 and 5v5 on both profiles; print the calibration table (Markdown).
@@ -33,6 +35,49 @@ enum Command {
     Train(TrainArgs),
     /// Evaluate checkpoints: win rate, intervened win rate, concept errors, Fisher's exact test for two.
     Eval(EvalArgs),
+}
+
+#[derive(Args, Debug)]
+struct ServeArgs {
+    /// Address to bind; anything but loopback also needs --public and --token.
+    #[arg(long, default_value = "127.0.0.1")]
+    host: std::net::IpAddr,
+    /// Port (0 picks a free one).
+    #[arg(long, default_value_t = 8080)]
+    port: u16,
+    /// Allow binding beyond this machine (requires --token).
+    #[arg(long)]
+    public: bool,
+    /// Access token required on /ws and /api (at least 16 characters; also read from INTERVENE_TOKEN).
+    #[arg(long, env = "INTERVENE_TOKEN")]
+    token: Option<String>,
+    /// Extra origin allowed to open WebSockets (repeatable), such as http://localhost:5173.
+    #[arg(long = "allow-origin")]
+    allow_origin: Vec<String>,
+    /// Folder of the UI's files.
+    #[arg(long)]
+    web: Option<PathBuf>,
+    /// Folder of model checkpoints (one sub-folder per model).
+    #[arg(long)]
+    models: Option<PathBuf>,
+    /// Most concurrent sessions.
+    #[arg(long, default_value_t = 256)]
+    max_sessions: usize,
+    /// Largest batch comparison, in episodes.
+    #[arg(long, default_value_t = 500)]
+    max_batch: u64,
+    /// Client messages per second per session.
+    #[arg(long, default_value_t = 30.0)]
+    max_rate: f64,
+    /// Also write every session to this Rerun recording (.rrd).
+    #[arg(long, conflicts_with_all = ["rerun_connect", "rerun_spawn"])]
+    rerun_save: Option<PathBuf>,
+    /// Also stream every session to a running Rerun viewer (e.g. rerun+http://127.0.0.1:9876/proxy).
+    #[arg(long, conflicts_with = "rerun_spawn")]
+    rerun_connect: Option<String>,
+    /// Also spawn a Rerun viewer and stream every session to it.
+    #[arg(long)]
+    rerun_spawn: bool,
 }
 
 #[derive(Args, Debug)]
@@ -123,7 +168,9 @@ struct GameArgs {
 impl GameArgs {
     fn game_config(&self) -> Result<GameConfig> {
         match &self.config {
-            Some(path) => GameConfig::from_file(path).with_context(|| format!("loading {}", path.display())),
+            Some(path) => {
+                GameConfig::from_file(path).with_context(|| format!("loading {}", path.display()))
+            }
             None => Ok(GameConfig::profile(&self.profile)?),
         }
     }
@@ -175,12 +222,25 @@ fn main() -> Result<()> {
     match cli.command {
         Command::Rollout(a) => {
             let cfg = a.game.game_config()?;
-            let spec = episodes::RolloutSpec { cfg, teams: a.game.teams, strategy: a.game.strategy, policy: a.policy, episodes: a.episodes, seed: a.seed };
+            let spec = episodes::RolloutSpec {
+                cfg,
+                teams: a.game.teams,
+                strategy: a.game.strategy,
+                policy: a.policy,
+                episodes: a.episodes,
+                seed: a.seed,
+            };
             episodes::rollout(&spec, a.steps.as_deref(), a.json)
         }
         Command::Calibrate(a) => episodes::calibrate(a.episodes, a.seed),
+        Command::Serve(a) => serve(a),
         Command::Train(a) => {
-            let concepts = a.concepts.as_deref().map(intervene_sim::Concept::parse_list).transpose().map_err(anyhow::Error::msg)?;
+            let concepts = a
+                .concepts
+                .as_deref()
+                .map(intervene_sim::Concept::parse_list)
+                .transpose()
+                .map_err(anyhow::Error::msg)?;
             learn::train(learn::TrainRequest {
                 out: a.out,
                 resume: a.resume,
@@ -191,11 +251,18 @@ fn main() -> Result<()> {
                 config: a.config,
                 steps: a.steps,
                 seed: a.seed,
-                device: intervene_policy::device::by_name(&a.device).map_err(anyhow::Error::msg)?.autodiff(),
+                device: intervene_policy::device::by_name(&a.device)
+                    .map_err(anyhow::Error::msg)?
+                    .autodiff(),
             })
         }
         Command::Eval(a) => {
-            let oracles = a.oracle.iter().map(|o| intervene_sim::Concept::parse_list(o)).collect::<Result<Vec<_>, _>>().map_err(anyhow::Error::msg)?;
+            let oracles = a
+                .oracle
+                .iter()
+                .map(|o| intervene_sim::Concept::parse_list(o))
+                .collect::<Result<Vec<_>, _>>()
+                .map_err(anyhow::Error::msg)?;
             learn::eval(learn::EvalRequest {
                 checkpoints: a.checkpoints,
                 game: GameConfig::profile(&a.profile)?,
@@ -211,11 +278,72 @@ fn main() -> Result<()> {
         }
         Command::Config(a) => {
             let cfg = match a.file {
-                Some(path) => GameConfig::from_file(&path).with_context(|| format!("loading {}", path.display()))?,
+                Some(path) => GameConfig::from_file(&path)
+                    .with_context(|| format!("loading {}", path.display()))?,
                 None => GameConfig::profile(&a.profile)?,
             };
             println!("{}", cfg.to_json_pretty());
             Ok(())
         }
+    }
+}
+
+fn serve(a: ServeArgs) -> Result<()> {
+    use intervene_dashboard::rerun_log::RerunTarget;
+    let mut cfg = intervene_dashboard::ServerConfig::new();
+    cfg.addr = std::net::SocketAddr::new(a.host, a.port);
+    cfg.public = a.public;
+    cfg.token = a.token;
+    cfg.allowed_origins = a.allow_origin;
+    if let Some(w) = a.web {
+        cfg.web_dir = w;
+    }
+    if let Some(m) = a.models {
+        cfg.models_dir = m;
+    }
+    cfg.max_sessions = a.max_sessions;
+    cfg.max_batch_episodes = a.max_batch;
+    cfg.max_messages_per_second = a.max_rate;
+    cfg.rerun = match (a.rerun_save, a.rerun_connect, a.rerun_spawn) {
+        (Some(p), _, _) => Some(RerunTarget::Save(p)),
+        (_, Some(u), _) => Some(RerunTarget::Connect(u)),
+        (_, _, true) => Some(RerunTarget::Spawn),
+        _ => None,
+    };
+    anyhow::ensure!(
+        cfg.web_dir.join("index.html").exists(),
+        "no UI in {} (pass --web with the folder holding index.html)",
+        cfg.web_dir.display()
+    );
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()?;
+    runtime.block_on(async move {
+        let token = cfg.token.clone();
+        let server = intervene_dashboard::start(cfg).await?;
+        let query = token.map_or(String::new(), |t| format!("?token={t}"));
+        println!("Intervene dashboard: http://{}/{query}", server.addr);
+        println!("press Ctrl-C to stop");
+        shutdown_signal().await;
+        println!("shutting down: closing sessions");
+        server.shutdown().await;
+        Ok(())
+    })
+}
+
+async fn shutdown_signal() {
+    let ctrl_c = tokio::signal::ctrl_c();
+    #[cfg(unix)]
+    {
+        let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
+            .expect("installing the SIGTERM handler");
+        tokio::select! {
+            _ = ctrl_c => {}
+            _ = term.recv() => {}
+        }
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = ctrl_c.await;
     }
 }

@@ -94,10 +94,24 @@ impl<'a> StepRecord<'a> {
                 let c = env.concepts(d);
                 let mut nodes = vec![0.0; env.concept_len()];
                 c.write_full(&mut nodes);
-                ConceptRecord { nodes, range: c.in_range, strategy: c.strategy.name(), target: c.target, orientation: c.bearing, position: c.position }
+                ConceptRecord {
+                    nodes,
+                    range: c.in_range,
+                    strategy: c.strategy.name(),
+                    target: c.target,
+                    orientation: c.bearing,
+                    position: c.position,
+                }
             })
             .collect();
-        let rewards = env.rewards().iter().map(|t| RewardRecord { terms: *t, total: t.total() }).collect();
+        let rewards = env
+            .rewards()
+            .iter()
+            .map(|t| RewardRecord {
+                terms: *t,
+                total: t.total(),
+            })
+            .collect();
         Self {
             episode,
             seed: env.seed(),

@@ -31,7 +31,10 @@ pub struct NodeOverrides {
 impl NodeOverrides {
     /// No node forced.
     pub fn none(n_defenders: usize, j: usize) -> Self {
-        Self { mask: vec![0.0; n_defenders * j], values: vec![0.0; n_defenders * j] }
+        Self {
+            mask: vec![0.0; n_defenders * j],
+            values: vec![0.0; n_defenders * j],
+        }
     }
 
     /// Whether any node is forced.
@@ -72,7 +75,13 @@ impl PolicyAgent {
     pub fn new(policy: &ConceptPolicy, n_defenders: usize, device: &Device) -> Self {
         let policy = policy.valid();
         let state = policy.initial_state(n_defenders, device);
-        Self { policy, device: device.clone(), n_defenders, state, episode_start: true }
+        Self {
+            policy,
+            device: device.clone(),
+            n_defenders,
+            state,
+            episode_start: true,
+        }
     }
 
     /// The policy.
@@ -86,7 +95,13 @@ impl PolicyAgent {
     }
 
     /// Chooses the defenders' actions for the current state of `env`.
-    pub fn act(&mut self, env: &Env, overrides: Option<&NodeOverrides>, sampling: Sampling, rng: &mut Rng) -> AgentStep {
+    pub fn act(
+        &mut self,
+        env: &Env,
+        overrides: Option<&NodeOverrides>,
+        sampling: Sampling,
+        rng: &mut Rng,
+    ) -> AgentStep {
         let nd = self.n_defenders;
         let obs_len = env.observation_len();
         let schema = self.policy.schema();
@@ -103,18 +118,39 @@ impl PolicyAgent {
         let start = if self.episode_start { 1.0 } else { 0.0 };
         let starts = Tensor::<2>::full([nd, 1], start, &self.device);
         self.episode_start = false;
-        let intervention = overrides.filter(|o| o.any() && j > 0).map(|o| Intervention {
-            mask: Tensor::from_data(TensorData::new(o.mask.clone(), [nd, j]), &self.device),
-            values: Tensor::from_data(TensorData::new(o.values.clone(), [nd, j]), &self.device),
-        });
-        let out = self.policy.forward(obs, starts, self.state.clone(), intervention.as_ref());
+        let intervention = overrides
+            .filter(|o| o.any() && j > 0)
+            .map(|o| Intervention {
+                mask: Tensor::from_data(TensorData::new(o.mask.clone(), [nd, j]), &self.device),
+                values: Tensor::from_data(TensorData::new(o.values.clone(), [nd, j]), &self.device),
+            });
+        let out = self
+            .policy
+            .forward(obs, starts, self.state.clone(), intervention.as_ref());
         self.state = out.state;
-        let probs: Vec<f32> = softmax(out.logits, 1).into_data().try_to_vec().expect("f32 probabilities");
+        let probs: Vec<f32> = softmax(out.logits, 1)
+            .into_data()
+            .try_to_vec()
+            .expect("f32 probabilities");
         let values: Vec<f32> = out.value.into_data().try_to_vec().expect("f32 values");
-        let read = |t: Option<Tensor<2>>| t.map_or_else(Vec::new, |t| t.into_data().try_to_vec::<f32>().expect("f32 concepts"));
+        let read = |t: Option<Tensor<2>>| {
+            t.map_or_else(Vec::new, |t| {
+                t.into_data().try_to_vec::<f32>().expect("f32 concepts")
+            })
+        };
         let (predicted, applied) = (read(out.concepts), read(out.applied));
-        let actions = probs.chunks_exact(Action::COUNT).map(|p| Action::from_index(choose(p, sampling, rng))).collect();
-        AgentStep { actions, probs, values, predicted, applied, oracle }
+        let actions = probs
+            .chunks_exact(Action::COUNT)
+            .map(|p| Action::from_index(choose(p, sampling, rng)))
+            .collect();
+        AgentStep {
+            actions,
+            probs,
+            values,
+            predicted,
+            applied,
+            oracle,
+        }
     }
 }
 

@@ -33,9 +33,15 @@ pub enum CheckpointError {
 impl fmt::Display for CheckpointError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            CheckpointError::Io(p, e) => write!(f, "cannot read checkpoint file {}: {e}", p.display()),
-            CheckpointError::BadConfig(p, e) => write!(f, "invalid model description {}: {e}", p.display()),
-            CheckpointError::BadWeights(p, e) => write!(f, "weights {} do not load: {e}", p.display()),
+            CheckpointError::Io(p, e) => {
+                write!(f, "cannot read checkpoint file {}: {e}", p.display())
+            }
+            CheckpointError::BadConfig(p, e) => {
+                write!(f, "invalid model description {}: {e}", p.display())
+            }
+            CheckpointError::BadWeights(p, e) => {
+                write!(f, "weights {} do not load: {e}", p.display())
+            }
         }
     }
 }
@@ -48,12 +54,23 @@ pub fn save_policy(dir: &Path, policy: &ConceptPolicy) -> Result<(), CheckpointE
     std::fs::create_dir_all(dir).map_err(|e| CheckpointError::Io(dir.into(), e))?;
     let weights = dir.join("weights.bpk");
     let tmp = dir.join("weights.bpk.tmp");
-    policy.net.clone().into_record().save(&tmp).map_err(|e| CheckpointError::BadWeights(tmp.clone(), e.to_string()))?;
+    policy
+        .net
+        .clone()
+        .into_record()
+        .save(&tmp)
+        .map_err(|e| CheckpointError::BadWeights(tmp.clone(), e.to_string()))?;
     let model = dir.join("model.json");
-    let text = serde_json::to_string_pretty(&ModelFile { format: FORMAT_VERSION, model: policy.config.clone() }).expect("serialisable");
-    std::fs::write(dir.join("model.json.tmp"), text).map_err(|e| CheckpointError::Io(model.clone(), e))?;
+    let text = serde_json::to_string_pretty(&ModelFile {
+        format: FORMAT_VERSION,
+        model: policy.config.clone(),
+    })
+    .expect("serialisable");
+    std::fs::write(dir.join("model.json.tmp"), text)
+        .map_err(|e| CheckpointError::Io(model.clone(), e))?;
     std::fs::rename(&tmp, &weights).map_err(|e| CheckpointError::Io(weights, e))?;
-    std::fs::rename(dir.join("model.json.tmp"), &model).map_err(|e| CheckpointError::Io(model, e))?;
+    std::fs::rename(dir.join("model.json.tmp"), &model)
+        .map_err(|e| CheckpointError::Io(model, e))?;
     Ok(())
 }
 
@@ -61,11 +78,20 @@ pub fn save_policy(dir: &Path, policy: &ConceptPolicy) -> Result<(), CheckpointE
 pub fn load_model_config(dir: &Path) -> Result<ModelConfig, CheckpointError> {
     let path = dir.join("model.json");
     let text = std::fs::read_to_string(&path).map_err(|e| CheckpointError::Io(path.clone(), e))?;
-    let file: ModelFile = serde_json::from_str(&text).map_err(|e| CheckpointError::BadConfig(path.clone(), e.to_string()))?;
+    let file: ModelFile = serde_json::from_str(&text)
+        .map_err(|e| CheckpointError::BadConfig(path.clone(), e.to_string()))?;
     if file.format != FORMAT_VERSION {
-        return Err(CheckpointError::BadConfig(path, format!("format {} is not the supported {FORMAT_VERSION}", file.format)));
+        return Err(CheckpointError::BadConfig(
+            path,
+            format!(
+                "format {} is not the supported {FORMAT_VERSION}",
+                file.format
+            ),
+        ));
     }
-    file.model.validate().map_err(|e| CheckpointError::BadConfig(path, e))?;
+    file.model
+        .validate()
+        .map_err(|e| CheckpointError::BadConfig(path, e))?;
     Ok(file.model)
 }
 
@@ -74,9 +100,16 @@ pub fn load_policy(dir: &Path, device: &Device) -> Result<ConceptPolicy, Checkpo
     let config = load_model_config(dir)?;
     let path = dir.join("weights.bpk");
     if !path.exists() {
-        return Err(CheckpointError::Io(path, std::io::Error::new(std::io::ErrorKind::NotFound, "missing")));
+        return Err(CheckpointError::Io(
+            path,
+            std::io::Error::new(std::io::ErrorKind::NotFound, "missing"),
+        ));
     }
-    let record = ModuleRecord::load(&path).map_err(|e| CheckpointError::BadWeights(path.clone(), e.to_string()))?;
-    let net = config.init(device).try_load_record(record).map_err(|e| CheckpointError::BadWeights(path.clone(), e.to_string()))?;
+    let record = ModuleRecord::load(&path)
+        .map_err(|e| CheckpointError::BadWeights(path.clone(), e.to_string()))?;
+    let net = config
+        .init(device)
+        .try_load_record(record)
+        .map_err(|e| CheckpointError::BadWeights(path.clone(), e.to_string()))?;
     Ok(ConceptPolicy::new(config, net))
 }

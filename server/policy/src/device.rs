@@ -4,7 +4,11 @@
 use burn::tensor::Device;
 
 /// Names accepted by [`by_name`].
-pub const DEVICES: &str = if cfg!(feature = "gpu") { "cpu, gpu" } else { "cpu (build with --features gpu for gpu)" };
+pub const DEVICES: &str = if cfg!(feature = "gpu") {
+    "cpu, gpu"
+} else {
+    "cpu (build with --features gpu for gpu)"
+};
 
 /// The CPU device.
 pub fn cpu() -> Device {

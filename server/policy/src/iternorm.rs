@@ -58,15 +58,29 @@ impl IterNorm {
             let m = self.momentum;
             let rm = self.running_mean.value_sync().to_device(&device);
             let rw = self.running_whitening.value_sync().to_device(&device);
-            self.running_mean.update(rm.mul_scalar(1.0 - m).add(mean.clone().squeeze_dim::<1>(0).detach().mul_scalar(m)).detach());
-            self.running_whitening.update(rw.mul_scalar(1.0 - m).add(w.clone().detach().mul_scalar(m)).detach());
+            self.running_mean.update(
+                rm.mul_scalar(1.0 - m)
+                    .add(mean.clone().squeeze_dim::<1>(0).detach().mul_scalar(m))
+                    .detach(),
+            );
+            self.running_whitening.update(
+                rw.mul_scalar(1.0 - m)
+                    .add(w.clone().detach().mul_scalar(m))
+                    .detach(),
+            );
             x.sub(mean).matmul(w)
         } else {
-            let mean = self.running_mean.value().to_device(&device).unsqueeze_dim::<2>(0);
+            let mean = self
+                .running_mean
+                .value()
+                .to_device(&device)
+                .unsqueeze_dim::<2>(0);
             let w = self.running_whitening.value().to_device(&device);
             x.sub(mean).matmul(w)
         };
-        whitened.mul(self.gamma.val().unsqueeze_dim::<2>(0)).add(self.beta.val().unsqueeze_dim::<2>(0))
+        whitened
+            .mul(self.gamma.val().unsqueeze_dim::<2>(0))
+            .add(self.beta.val().unsqueeze_dim::<2>(0))
     }
 
     /// Batch mean `[1, d]` and whitening matrix `[d, d]` of `x` `[n, d]`.
@@ -76,13 +90,20 @@ impl IterNorm {
         let mean = x.clone().mean_dim(0);
         let centred = x.sub(mean.clone());
         let eye = Tensor::<2>::eye(d, &device);
-        let sigma = centred.clone().transpose().matmul(centred).div_scalar(n as f64).add(eye.clone().mul_scalar(self.eps));
+        let sigma = centred
+            .clone()
+            .transpose()
+            .matmul(centred)
+            .div_scalar(n as f64)
+            .add(eye.clone().mul_scalar(self.eps));
         let trace = sigma.clone().mul(eye.clone()).sum().reshape([1, 1]);
         let sigma_n = sigma.div(trace.clone());
         let mut p = eye;
         for _ in 0..self.iterations {
             let p3 = p.clone().matmul(p.clone()).matmul(p.clone());
-            p = p.mul_scalar(1.5).sub(p3.matmul(sigma_n.clone()).mul_scalar(0.5));
+            p = p
+                .mul_scalar(1.5)
+                .sub(p3.matmul(sigma_n.clone()).mul_scalar(0.5));
         }
         (mean, p.div(trace.sqrt()))
     }

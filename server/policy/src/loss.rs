@@ -17,7 +17,12 @@ use std::collections::BTreeMap;
 /// - output: `[1]`
 pub fn focal(probs: Tensor<2>, onehot: Tensor<2>, gamma: f64) -> Tensor<1> {
     let modulating = probs.clone().neg().add_scalar(1.0).powf_scalar(gamma);
-    onehot.mul(modulating).mul(probs.clamp_min(1e-7).log()).neg().sum_dim(1).mean()
+    onehot
+        .mul(modulating)
+        .mul(probs.clamp_min(1e-7).log())
+        .neg()
+        .sum_dim(1)
+        .mean()
 }
 
 /// Masks that split a layout's nodes into discrete and continuous ones, and the number of units.
@@ -35,8 +40,14 @@ impl LossLayout {
         let mut d = vec![0.0f32; j];
         let mut c = vec![0.0f32; j];
         for g in &schema.groups {
-            let target = if g.kind == ConceptKind::Discrete { &mut d } else { &mut c };
-            target[g.offset..g.offset + g.len].iter_mut().for_each(|x| *x = 1.0);
+            let target = if g.kind == ConceptKind::Discrete {
+                &mut d
+            } else {
+                &mut c
+            };
+            target[g.offset..g.offset + g.len]
+                .iter_mut()
+                .for_each(|x| *x = 1.0);
         }
         Self {
             discrete: Tensor::from_data(TensorData::new(d, [1, j]), device),
@@ -51,11 +62,28 @@ impl LossLayout {
 /// # Shapes
 /// - predicted, oracle: `[rows, j]`
 /// - output: `[1]`
-pub fn concept_loss(predicted: Tensor<2>, oracle: Tensor<2>, layout: &LossLayout, gamma: f64) -> Tensor<1> {
+pub fn concept_loss(
+    predicted: Tensor<2>,
+    oracle: Tensor<2>,
+    layout: &LossLayout,
+    gamma: f64,
+) -> Tensor<1> {
     let modulating = predicted.clone().neg().add_scalar(1.0).powf_scalar(gamma);
-    let focal = oracle.clone().mul(modulating).mul(predicted.clone().clamp_min(1e-7).log()).neg().mul(layout.discrete.clone());
-    let squared = predicted.sub(oracle).powf_scalar(2.0).mul(layout.continuous.clone());
-    focal.add(squared).sum_dim(1).mean().div_scalar(layout.units.max(1) as f64)
+    let focal = oracle
+        .clone()
+        .mul(modulating)
+        .mul(predicted.clone().clamp_min(1e-7).log())
+        .neg()
+        .mul(layout.discrete.clone());
+    let squared = predicted
+        .sub(oracle)
+        .powf_scalar(2.0)
+        .mul(layout.continuous.clone());
+    focal
+        .add(squared)
+        .sum_dim(1)
+        .mean()
+        .div_scalar(layout.units.max(1) as f64)
 }
 
 /// Running tallies of concept errors, per concept: 1 - accuracy (discrete, per group) or MSE
@@ -74,7 +102,10 @@ impl ConceptErrors {
         }
         for (p, o) in predicted.chunks_exact(j).zip(oracle.chunks_exact(j)) {
             for g in &schema.groups {
-                let (ps, os) = (&p[g.offset..g.offset + g.len], &o[g.offset..g.offset + g.len]);
+                let (ps, os) = (
+                    &p[g.offset..g.offset + g.len],
+                    &o[g.offset..g.offset + g.len],
+                );
                 let err = match g.kind {
                     ConceptKind::Discrete => (argmax(ps) != argmax(os)) as u8 as f64,
                     ConceptKind::Continuous => ((ps[0] - os[0]) as f64).powi(2),
@@ -88,7 +119,10 @@ impl ConceptErrors {
 
     /// Mean error per concept.
     pub fn means(&self) -> BTreeMap<Concept, f64> {
-        self.tallies.iter().map(|(c, (s, n))| (*c, s / (*n).max(1) as f64)).collect()
+        self.tallies
+            .iter()
+            .map(|(c, (s, n))| (*c, s / (*n).max(1) as f64))
+            .collect()
     }
 
     /// Merges another tally.

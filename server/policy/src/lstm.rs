@@ -23,12 +23,18 @@ pub struct LstmState {
 impl LstmState {
     /// All zeros (the state at an episode's start).
     pub fn zeros(batch: usize, hidden: usize, device: &Device) -> Self {
-        Self { hidden: Tensor::zeros([batch, hidden], device), cell: Tensor::zeros([batch, hidden], device) }
+        Self {
+            hidden: Tensor::zeros([batch, hidden], device),
+            cell: Tensor::zeros([batch, hidden], device),
+        }
     }
 
     /// Cut from the autodiff graph.
     pub fn detach(self) -> Self {
-        Self { hidden: self.hidden.detach(), cell: self.cell.detach() }
+        Self {
+            hidden: self.hidden.detach(),
+            cell: self.cell.detach(),
+        }
     }
 }
 
@@ -45,16 +51,32 @@ pub struct FusedLstm {
 
 /// A `[rows, 4 * cols]` weight made of four orthogonal blocks.
 fn gate_blocks(rows: usize, cols: usize, device: &Device) -> Param<Tensor<2>> {
-    let blocks: Vec<Tensor<2>> = (0..4).map(|_| Initializer::Orthogonal { gain: 1.0 }.init::<2, _>([rows, cols], device).into_value()).collect();
+    let blocks: Vec<Tensor<2>> = (0..4)
+        .map(|_| {
+            Initializer::Orthogonal { gain: 1.0 }
+                .init::<2, _>([rows, cols], device)
+                .into_value()
+        })
+        .collect();
     Param::from_tensor(Tensor::cat(blocks, 1).detach())
 }
 
 impl FusedLstm {
     /// An LSTM from `d_input` to `hidden`.
     pub fn new(d_input: usize, hidden: usize, device: &Device) -> Self {
-        let input = Linear { weight: gate_blocks(d_input, hidden, device), bias: Some(Initializer::Zeros.init([4 * hidden], device)) };
-        let recurrent = Linear { weight: gate_blocks(hidden, hidden, device), bias: None };
-        Self { input, recurrent, hidden }
+        let input = Linear {
+            weight: gate_blocks(d_input, hidden, device),
+            bias: Some(Initializer::Zeros.init([4 * hidden], device)),
+        };
+        let recurrent = Linear {
+            weight: gate_blocks(hidden, hidden, device),
+            bias: None,
+        };
+        Self {
+            input,
+            recurrent,
+            hidden,
+        }
     }
 
     /// Runs the sequence; `starts[b, t] = 1` zeroes the state before step t (an episode begins).
@@ -63,18 +85,30 @@ impl FusedLstm {
     /// - x: `[batch, seq, in]`
     /// - starts: `[batch, seq]`
     /// - output: `[batch, seq, hidden]`, and the state after the last step
-    pub fn forward(&self, x: Tensor<3>, starts: Tensor<2>, state: LstmState) -> (Tensor<3>, LstmState) {
+    pub fn forward(
+        &self,
+        x: Tensor<3>,
+        starts: Tensor<2>,
+        state: LstmState,
+    ) -> (Tensor<3>, LstmState) {
         let [batch, seq, _] = x.dims();
         let h = self.hidden;
         let projected = self.input.forward(x); // [batch, seq, 4h]
         let keep = starts.neg().add_scalar(1.0); // [batch, seq]
-        let LstmState { mut hidden, mut cell } = state;
+        let LstmState {
+            mut hidden,
+            mut cell,
+        } = state;
         let mut outputs = Vec::with_capacity(seq);
         for t in 0..seq {
             let k = keep.clone().narrow(1, t, 1); // [batch, 1]
             hidden = hidden.mul(k.clone());
             cell = cell.mul(k);
-            let gates = projected.clone().narrow(1, t, 1).reshape([batch, 4 * h]).add(self.recurrent.forward(hidden));
+            let gates = projected
+                .clone()
+                .narrow(1, t, 1)
+                .reshape([batch, 4 * h])
+                .add(self.recurrent.forward(hidden));
             let i = sigmoid(gates.clone().narrow(1, 0, h));
             let f = sigmoid(gates.clone().narrow(1, h, h));
             let g = tanh(gates.clone().narrow(1, 2 * h, h));

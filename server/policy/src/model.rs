@@ -73,7 +73,10 @@ impl Variant {
 impl std::str::FromStr for Variant {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
-        Variant::ALL.into_iter().find(|v| v.name() == s).ok_or_else(|| format!("unknown model `{s}` (expected hard, soft or base)"))
+        Variant::ALL
+            .into_iter()
+            .find(|v| v.name() == s)
+            .ok_or_else(|| format!("unknown model `{s}` (expected hard, soft or base)"))
     }
 }
 
@@ -97,11 +100,19 @@ impl ModelConfig {
             Variant::Soft => (Concept::SOFT.to_vec(), soft_residual(n_opponents)),
             Variant::Base => (Vec::new(), 128),
         };
-        Self { variant: variant.name().into(), ..Self::custom(&concepts, residual, obs_len, n_opponents) }
+        Self {
+            variant: variant.name().into(),
+            ..Self::custom(&concepts, residual, obs_len, n_opponents)
+        }
     }
 
     /// A model with any concept subset and residual (ablations).
-    pub fn custom(concepts: &[Concept], residual: usize, obs_len: usize, n_opponents: usize) -> Self {
+    pub fn custom(
+        concepts: &[Concept],
+        residual: usize,
+        obs_len: usize,
+        n_opponents: usize,
+    ) -> Self {
         let mut concepts = concepts.to_vec();
         concepts.sort();
         concepts.dedup();
@@ -132,7 +143,10 @@ impl ModelConfig {
         if self.obs_len == 0 || self.hidden == 0 || self.n_opponents == 0 {
             return Err("obs_len, hidden and n_opponents must be positive".into());
         }
-        if self.iternorm_iterations == 0 || !(0.0..=1.0).contains(&self.iternorm_momentum) || self.iternorm_eps <= 0.0 {
+        if self.iternorm_iterations == 0
+            || !(0.0..=1.0).contains(&self.iternorm_momentum)
+            || self.iternorm_eps <= 0.0
+        {
             return Err("IterNorm needs iterations >= 1, momentum in [0, 1] and eps > 0".into());
         }
         Ok(())
@@ -147,7 +161,13 @@ impl ModelConfig {
             fc2: linear(h, h, relu_gain, device),
             lstm: FusedLstm::new(h, h, device),
             bottleneck: linear(h, j + k, 1.0, device),
-            norm: IterNorm::new(j + k, self.iternorm_iterations, self.iternorm_momentum, self.iternorm_eps, device),
+            norm: IterNorm::new(
+                j + k,
+                self.iternorm_iterations,
+                self.iternorm_momentum,
+                self.iternorm_eps,
+                device,
+            ),
             policy: Head::new(j + k, h, Action::COUNT, 0.01, device),
             value: Head::new(j + k, h, 1, 1.0, device),
         }
@@ -156,7 +176,10 @@ impl ModelConfig {
 
 /// A linear layer with orthogonal weights of `gain` and a zero bias (MAPPO / CleanRL init).
 fn linear(d_in: usize, d_out: usize, gain: f64, device: &Device) -> Linear {
-    Linear { weight: Initializer::Orthogonal { gain }.init([d_in, d_out], device), bias: Some(Initializer::Zeros.init([d_out], device)) }
+    Linear {
+        weight: Initializer::Orthogonal { gain }.init([d_in, d_out], device),
+        bias: Some(Initializer::Zeros.init([d_out], device)),
+    }
 }
 
 /// FC, ReLU, FC, ReLU, linear.
@@ -170,11 +193,16 @@ pub struct Head {
 impl Head {
     fn new(d_in: usize, hidden: usize, d_out: usize, out_gain: f64, device: &Device) -> Self {
         let g = std::f64::consts::SQRT_2;
-        Self { l1: linear(d_in, hidden, g, device), l2: linear(hidden, hidden, g, device), out: linear(hidden, d_out, out_gain, device) }
+        Self {
+            l1: linear(d_in, hidden, g, device),
+            l2: linear(hidden, hidden, g, device),
+            out: linear(hidden, d_out, out_gain, device),
+        }
     }
 
     fn forward(&self, x: Tensor<2>) -> Tensor<2> {
-        self.out.forward(relu(self.l2.forward(relu(self.l1.forward(x)))))
+        self.out
+            .forward(relu(self.l2.forward(relu(self.l1.forward(x)))))
     }
 }
 
@@ -245,11 +273,24 @@ impl ConceptPolicy {
                 let groups: Vec<_> = schema.groups_of(c).collect();
                 let offset = groups[0].offset;
                 let width = groups.iter().map(|g| g.len).sum();
-                let group = if c.kind() == ConceptKind::Discrete { groups[0].len } else { 0 };
-                Span { offset, width, group }
+                let group = if c.kind() == ConceptKind::Discrete {
+                    groups[0].len
+                } else {
+                    0
+                };
+                Span {
+                    offset,
+                    width,
+                    group,
+                }
             })
             .collect();
-        Self { net, config, schema, spans }
+        Self {
+            net,
+            config,
+            schema,
+            spans,
+        }
     }
 
     /// A freshly initialised policy.
@@ -271,7 +312,10 @@ impl ConceptPolicy {
     /// The same policy for inference: parameters off the autodiff graph, IterNorm on its running
     /// statistics.
     pub fn valid(&self) -> Self {
-        Self { net: self.net.valid(), ..self.clone() }
+        Self {
+            net: self.net.valid(),
+            ..self.clone()
+        }
     }
 
     /// A fresh recurrent state for `batch` rows.
@@ -285,26 +329,50 @@ impl ConceptPolicy {
     /// - obs: `[batch, seq, obs_len]`
     /// - starts: `[batch, seq]`, 1 where an episode starts (the state is zeroed before that step)
     /// - intervention: `[batch * seq, j]` each, rows batch-major
-    pub fn forward(&self, obs: Tensor<3>, starts: Tensor<2>, state: LstmState, intervention: Option<&Intervention>) -> Output {
+    pub fn forward(
+        &self,
+        obs: Tensor<3>,
+        starts: Tensor<2>,
+        state: LstmState,
+        intervention: Option<&Intervention>,
+    ) -> Output {
         let [batch, seq, _] = obs.dims();
         let rows = batch * seq;
         let n = &self.net;
         let x = relu(n.fc2.forward(relu(n.fc1.forward(obs))));
         let (x, state) = n.lstm.forward(x, starts, state);
-        let z = n.norm.forward(n.bottleneck.forward(x.reshape([rows, self.config.hidden])));
+        let z = n
+            .norm
+            .forward(n.bottleneck.forward(x.reshape([rows, self.config.hidden])));
         let j = self.n_concepts();
         let (concepts, applied, head_in) = if j == 0 {
             (None, None, z)
         } else {
             let predicted = self.group_softmax(z.clone().narrow(1, 0, j));
             let applied = match intervention {
-                Some(iv) => predicted.clone().mul(iv.mask.clone().neg().add_scalar(1.0)).add(iv.values.clone().mul(iv.mask.clone())),
+                Some(iv) => predicted
+                    .clone()
+                    .mul(iv.mask.clone().neg().add_scalar(1.0))
+                    .add(iv.values.clone().mul(iv.mask.clone())),
                 None => predicted.clone(),
             };
-            let head_in = if self.config.residual > 0 { Tensor::cat(vec![applied.clone(), z.narrow(1, j, self.config.residual)], 1) } else { applied.clone() };
+            let head_in = if self.config.residual > 0 {
+                Tensor::cat(
+                    vec![applied.clone(), z.narrow(1, j, self.config.residual)],
+                    1,
+                )
+            } else {
+                applied.clone()
+            };
             (Some(predicted), Some(applied), head_in)
         };
-        Output { logits: n.policy.forward(head_in.clone()), value: n.value.forward(head_in), concepts, applied, state }
+        Output {
+            logits: n.policy.forward(head_in.clone()),
+            value: n.value.forward(head_in),
+            concepts,
+            applied,
+            state,
+        }
     }
 
     /// Softmax within each discrete group; continuous nodes pass through.
@@ -318,7 +386,8 @@ impl ConceptPolicy {
                 if s.group == 0 {
                     part
                 } else {
-                    softmax(part.reshape([rows, s.width / s.group, s.group]), 2).reshape([rows, s.width])
+                    softmax(part.reshape([rows, s.width / s.group, s.group]), 2)
+                        .reshape([rows, s.width])
                 }
             })
             .collect();

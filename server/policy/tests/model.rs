@@ -4,7 +4,9 @@
 use burn::tensor::{Device, Tensor, TensorData};
 use intervene_policy::iternorm::IterNorm;
 use intervene_policy::loss::{concept_loss, focal, ConceptErrors, LossLayout};
-use intervene_policy::{load_policy, save_policy, ConceptPolicy, Intervention, ModelConfig, Variant};
+use intervene_policy::{
+    load_policy, save_policy, ConceptPolicy, Intervention, ModelConfig, Variant,
+};
 use intervene_sim::{Concept, ConceptSchema};
 
 fn dev() -> Device {
@@ -22,7 +24,11 @@ fn values(t: Tensor<2>) -> Vec<f32> {
 }
 
 fn random_obs(batch: usize, seq: usize, len: usize, device: &Device) -> Tensor<3> {
-    Tensor::random([batch, seq, len], burn::tensor::Distribution::Normal(0.0, 1.0), device)
+    Tensor::random(
+        [batch, seq, len],
+        burn::tensor::Distribution::Normal(0.0, 1.0),
+        device,
+    )
 }
 
 #[test]
@@ -35,12 +41,21 @@ fn shapes_for_every_variant_and_team_size() {
             3 => 52,
             _ => 78,
         };
-        for (variant, j, k) in [(Variant::Hard, 5 * n + 3, 0), (Variant::Soft, 3 * n + 3, soft_k), (Variant::Base, 0, 128)] {
+        for (variant, j, k) in [
+            (Variant::Hard, 5 * n + 3, 0),
+            (Variant::Soft, 3 * n + 3, soft_k),
+            (Variant::Base, 0, 128),
+        ] {
             let cfg = ModelConfig::variant(variant, obs_len, n);
             assert_eq!(cfg.schema().len(), j, "{variant:?} {n}");
             assert_eq!(cfg.residual, k, "{variant:?} {n}");
             let p = ConceptPolicy::init(cfg, &device);
-            let out = p.forward(random_obs(3, 4, obs_len, &device), Tensor::zeros([3, 4], &device), p.initial_state(3, &device), None);
+            let out = p.forward(
+                random_obs(3, 4, obs_len, &device),
+                Tensor::zeros([3, 4], &device),
+                p.initial_state(3, &device),
+                None,
+            );
             assert_eq!(out.logits.dims(), [12, 6]);
             assert_eq!(out.value.dims(), [12, 1]);
             assert_eq!(out.state.hidden.dims(), [3, 128]);
@@ -59,11 +74,20 @@ fn shapes_for_every_variant_and_team_size() {
 fn discrete_groups_sum_to_one_and_continuous_nodes_pass_through() {
     let device = dev();
     let p = ConceptPolicy::init(ModelConfig::variant(Variant::Hard, 28, 2), &device);
-    let out = p.forward(random_obs(4, 5, 28, &device), Tensor::zeros([4, 5], &device), p.initial_state(4, &device), None);
+    let out = p.forward(
+        random_obs(4, 5, 28, &device),
+        Tensor::zeros([4, 5], &device),
+        p.initial_state(4, &device),
+        None,
+    );
     let c = values(out.concepts.unwrap());
     let schema = ConceptSchema::hard(2);
     for row in c.chunks(13) {
-        for g in schema.groups.iter().filter(|g| g.kind == intervene_sim::ConceptKind::Discrete) {
+        for g in schema
+            .groups
+            .iter()
+            .filter(|g| g.kind == intervene_sim::ConceptKind::Discrete)
+        {
             let s: f32 = row[g.offset..g.offset + g.len].iter().sum();
             assert!((s - 1.0).abs() < 1e-5, "{}: {s}", g.label);
             assert!(row[g.offset..g.offset + g.len].iter().all(|x| *x > 0.0));
@@ -74,15 +98,20 @@ fn discrete_groups_sum_to_one_and_continuous_nodes_pass_through() {
 }
 
 fn correlated(n: usize, d: usize, device: &Device) -> Tensor<2> {
-    let base: Tensor<2> = Tensor::random([n, d], burn::tensor::Distribution::Normal(0.0, 1.0), device);
-    let mix: Tensor<2> = Tensor::random([d, d], burn::tensor::Distribution::Normal(0.0, 1.0), device);
+    let base: Tensor<2> =
+        Tensor::random([n, d], burn::tensor::Distribution::Normal(0.0, 1.0), device);
+    let mix: Tensor<2> =
+        Tensor::random([d, d], burn::tensor::Distribution::Normal(0.0, 1.0), device);
     base.matmul(mix).add_scalar(3.0)
 }
 
 fn covariance(y: Tensor<2>) -> (Vec<f32>, usize) {
     let [n, d] = y.dims();
     let c = y.clone().sub(y.mean_dim(0));
-    (values(c.clone().transpose().matmul(c).div_scalar(n as f64)), d)
+    (
+        values(c.clone().transpose().matmul(c).div_scalar(n as f64)),
+        d,
+    )
 }
 
 fn off_identity(cov: &[f32], d: usize) -> f32 {
@@ -108,7 +137,10 @@ fn iternorm_whitens_fully_for_many_iterations_and_partly_at_two() {
     let (cov2, _) = covariance(partial.forward(x));
     let e2 = off_identity(&cov2, d);
     assert!(e2 > 0.05, "T = 2 whitens only partly: {e2}");
-    assert!(e2 < off_identity(&raw, d), "but it moves towards the identity: {e2}");
+    assert!(
+        e2 < off_identity(&raw, d),
+        "but it moves towards the identity: {e2}"
+    );
 }
 
 #[test]
@@ -136,12 +168,24 @@ fn focal_loss_matches_hand_computed_values() {
     let device = dev();
     // p = (0.7, 0.2, 0.1), true class 0: -(0.3^2) ln 0.7 = 0.0321004.
     // p = (0.5, 0.5), true class 1: -(0.5^2) ln 0.5 = 0.1732868.
-    let a = focal(t2(vec![0.7, 0.2, 0.1], [1, 3], &device), t2(vec![1.0, 0.0, 0.0], [1, 3], &device), 2.0);
+    let a = focal(
+        t2(vec![0.7, 0.2, 0.1], [1, 3], &device),
+        t2(vec![1.0, 0.0, 0.0], [1, 3], &device),
+        2.0,
+    );
     assert!((a.into_scalar::<f32>() - 0.032_100_4).abs() < 1e-6);
-    let b = focal(t2(vec![0.5, 0.5], [1, 2], &device), t2(vec![0.0, 1.0], [1, 2], &device), 2.0);
+    let b = focal(
+        t2(vec![0.5, 0.5], [1, 2], &device),
+        t2(vec![0.0, 1.0], [1, 2], &device),
+        2.0,
+    );
     assert!((b.into_scalar::<f32>() - 0.173_286_8).abs() < 1e-6);
     // gamma = 0 is cross-entropy.
-    let ce = focal(t2(vec![0.5, 0.5], [1, 2], &device), t2(vec![0.0, 1.0], [1, 2], &device), 0.0);
+    let ce = focal(
+        t2(vec![0.5, 0.5], [1, 2], &device),
+        t2(vec![0.0, 1.0], [1, 2], &device),
+        0.0,
+    );
     assert!((ce.into_scalar::<f32>() - std::f32::consts::LN_2).abs() < 1e-6);
 }
 
@@ -161,7 +205,11 @@ fn concept_loss_averages_focal_and_squared_errors_over_units() {
 fn concept_errors_count_accuracy_and_mse() {
     let schema = ConceptSchema::new(1, &[Concept::Strategy, Concept::Position]);
     let mut e = ConceptErrors::default();
-    e.add(&schema, &[0.7, 0.2, 0.1, 0.5, 0.1, 0.8, 0.1, 0.0], &[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0]);
+    e.add(
+        &schema,
+        &[0.7, 0.2, 0.1, 0.5, 0.1, 0.8, 0.1, 0.0],
+        &[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0],
+    );
     let m = e.means();
     assert_eq!(m[&Concept::Strategy], 0.5);
     assert!((m[&Concept::Position] - (0.25 + 1.0) / 2.0).abs() < 1e-9);
@@ -172,25 +220,62 @@ fn intervening_on_every_concept_of_a_hard_model_cuts_off_the_observation() {
     let device = dev();
     let p = ConceptPolicy::init(ModelConfig::variant(Variant::Hard, 28, 2), &device);
     let rows = 6;
-    let forced: Vec<f32> = (0..rows).flat_map(|_| [1.0, 0.0, 0.0, 1.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.3, -0.2, 0.1, -0.4]).collect();
-    let iv = Intervention { mask: Tensor::ones([rows, 13], &device), values: t2(forced, [rows, 13], &device) };
+    let forced: Vec<f32> = (0..rows)
+        .flat_map(|_| {
+            [
+                1.0, 0.0, 0.0, 1.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.3, -0.2, 0.1, -0.4,
+            ]
+        })
+        .collect();
+    let iv = Intervention {
+        mask: Tensor::ones([rows, 13], &device),
+        values: t2(forced, [rows, 13], &device),
+    };
     let run = |seed: u64| {
         device.seed(seed);
-        let out = p.forward(random_obs(2, 3, 28, &device), Tensor::zeros([2, 3], &device), p.initial_state(2, &device), Some(&iv));
-        (values(out.logits), values(out.applied.unwrap()), values(out.concepts.unwrap()))
+        let out = p.forward(
+            random_obs(2, 3, 28, &device),
+            Tensor::zeros([2, 3], &device),
+            p.initial_state(2, &device),
+            Some(&iv),
+        );
+        (
+            values(out.logits),
+            values(out.applied.unwrap()),
+            values(out.concepts.unwrap()),
+        )
     };
     let (la, aa, ca) = run(1);
     let (lb, ab, cb) = run(2);
     assert_eq!(aa, ab, "applied concepts are the forced ones");
     assert_ne!(ca, cb, "predictions still follow the observation");
     for (x, y) in la.iter().zip(&lb) {
-        assert!((x - y).abs() < 1e-6, "logits independent of the observation");
+        assert!(
+            (x - y).abs() < 1e-6,
+            "logits independent of the observation"
+        );
     }
     // Without the intervention they differ.
     device.seed(1);
-    let a = values(p.forward(random_obs(2, 3, 28, &device), Tensor::zeros([2, 3], &device), p.initial_state(2, &device), None).logits);
+    let a = values(
+        p.forward(
+            random_obs(2, 3, 28, &device),
+            Tensor::zeros([2, 3], &device),
+            p.initial_state(2, &device),
+            None,
+        )
+        .logits,
+    );
     device.seed(2);
-    let b = values(p.forward(random_obs(2, 3, 28, &device), Tensor::zeros([2, 3], &device), p.initial_state(2, &device), None).logits);
+    let b = values(
+        p.forward(
+            random_obs(2, 3, 28, &device),
+            Tensor::zeros([2, 3], &device),
+            p.initial_state(2, &device),
+            None,
+        )
+        .logits,
+    );
     assert_ne!(a, b);
 }
 
@@ -199,12 +284,24 @@ fn a_partial_intervention_changes_only_its_nodes() {
     let device = dev();
     let p = ConceptPolicy::init(ModelConfig::variant(Variant::Soft, 28, 2), &device);
     let schema = p.schema().clone();
-    let mask: Vec<f32> = schema.mask_of(&[Concept::Strategy]).iter().map(|&m| m as u8 as f32).collect();
+    let mask: Vec<f32> = schema
+        .mask_of(&[Concept::Strategy])
+        .iter()
+        .map(|&m| m as u8 as f32)
+        .collect();
     let mut vals = vec![0.0; 9];
     vals[4 + 1] = 1.0; // Strategy = right
-    let iv = Intervention { mask: t2(mask.clone(), [1, 9], &device), values: t2(vals, [1, 9], &device) };
+    let iv = Intervention {
+        mask: t2(mask.clone(), [1, 9], &device),
+        values: t2(vals, [1, 9], &device),
+    };
     let obs = random_obs(1, 1, 28, &device);
-    let out = p.forward(obs, Tensor::zeros([1, 1], &device), p.initial_state(1, &device), Some(&iv));
+    let out = p.forward(
+        obs,
+        Tensor::zeros([1, 1], &device),
+        p.initial_state(1, &device),
+        Some(&iv),
+    );
     let (pred, applied) = (values(out.concepts.unwrap()), values(out.applied.unwrap()));
     for i in 0..9 {
         if mask[i] == 1.0 {
@@ -220,12 +317,34 @@ fn starts_reset_the_recurrent_state() {
     let device = dev();
     let p = ConceptPolicy::init(ModelConfig::variant(Variant::Base, 28, 2), &device);
     let obs = random_obs(1, 4, 28, &device);
-    let warm = p.forward(obs.clone().narrow(1, 0, 3), Tensor::zeros([1, 3], &device), p.initial_state(1, &device), None).state;
+    let warm = p
+        .forward(
+            obs.clone().narrow(1, 0, 3),
+            Tensor::zeros([1, 3], &device),
+            p.initial_state(1, &device),
+            None,
+        )
+        .state;
     // Step 4 after a reset equals step 4 run alone from zeros.
-    let reset = p.forward(obs.clone().narrow(1, 3, 1), Tensor::ones([1, 1], &device), warm.clone(), None);
-    let fresh = p.forward(obs.clone().narrow(1, 3, 1), Tensor::zeros([1, 1], &device), p.initial_state(1, &device), None);
+    let reset = p.forward(
+        obs.clone().narrow(1, 3, 1),
+        Tensor::ones([1, 1], &device),
+        warm.clone(),
+        None,
+    );
+    let fresh = p.forward(
+        obs.clone().narrow(1, 3, 1),
+        Tensor::zeros([1, 1], &device),
+        p.initial_state(1, &device),
+        None,
+    );
     assert_eq!(values(reset.logits.clone()), values(fresh.logits));
-    let carried = p.forward(obs.narrow(1, 3, 1), Tensor::zeros([1, 1], &device), warm, None);
+    let carried = p.forward(
+        obs.narrow(1, 3, 1),
+        Tensor::zeros([1, 1], &device),
+        warm,
+        None,
+    );
     assert_ne!(values(reset.logits), values(carried.logits));
 }
 
@@ -244,8 +363,18 @@ fn save_and_load_give_identical_outputs() {
     let q = load_policy(&dir, &device).unwrap();
     assert_eq!(q.config, p.config);
     let obs = random_obs(2, 3, 42, &device);
-    let a = p.forward(obs.clone(), Tensor::zeros([2, 3], &device), p.initial_state(2, &device), None);
-    let b = q.forward(obs, Tensor::zeros([2, 3], &device), q.initial_state(2, &device), None);
+    let a = p.forward(
+        obs.clone(),
+        Tensor::zeros([2, 3], &device),
+        p.initial_state(2, &device),
+        None,
+    );
+    let b = q.forward(
+        obs,
+        Tensor::zeros([2, 3], &device),
+        q.initial_state(2, &device),
+        None,
+    );
     assert_eq!(values(a.logits), values(b.logits));
     assert_eq!(values(a.concepts.unwrap()), values(b.concepts.unwrap()));
 }
@@ -271,8 +400,18 @@ fn corrupt_or_mismatched_checkpoints_give_clear_errors() {
     std::fs::write(dir.join("model.json"), "{\"format\": 1}").unwrap();
     let e = load_policy(&dir, &device).unwrap_err().to_string();
     assert!(e.contains("invalid model description"), "{e}");
-    std::fs::write(dir.join("model.json"), serde_json::json!({"format": 99, "model": p.config}).to_string()).unwrap();
-    assert!(load_policy(&dir, &device).unwrap_err().to_string().contains("format 99"));
+    std::fs::write(
+        dir.join("model.json"),
+        serde_json::json!({"format": 99, "model": p.config}).to_string(),
+    )
+    .unwrap();
+    assert!(load_policy(&dir, &device)
+        .unwrap_err()
+        .to_string()
+        .contains("format 99"));
     // Missing folder.
-    assert!(load_policy(&scratch("absent"), &device).unwrap_err().to_string().contains("cannot read"));
+    assert!(load_policy(&scratch("absent"), &device)
+        .unwrap_err()
+        .to_string()
+        .contains("cannot read"));
 }

@@ -12,21 +12,39 @@ use std::time::{Duration, Instant};
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
-    let seconds: f64 = args.iter().position(|a| a == "--seconds").and_then(|i| args.get(i + 1)).and_then(|s| s.parse().ok()).unwrap_or(2.0);
+    let seconds: f64 = args
+        .iter()
+        .position(|a| a == "--seconds")
+        .and_then(|i| args.get(i + 1))
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(2.0);
     let budget = Duration::from_secs_f64(seconds);
-    let only = |flag: &str| args.iter().position(|a| a == flag).and_then(|i| args.get(i + 1)).cloned();
+    let only = |flag: &str| {
+        args.iter()
+            .position(|a| a == flag)
+            .and_then(|i| args.get(i + 1))
+            .cloned()
+    };
     let (only_profile, only_teams) = (only("--profile"), only("--teams"));
-    println!("{:<8} {:<8} {:<8} {:>16} {:>12}", "profile", "teams", "mode", "env steps/s", "ns/step");
+    println!(
+        "{:<8} {:<8} {:<8} {:>16} {:>12}",
+        "profile", "teams", "mode", "env steps/s", "ns/step"
+    );
     for profile in ["sim", "real"] {
         for n in [2, 3, 5] {
             let teams = Teams::equal(n);
-            if only_profile.as_deref().is_some_and(|p| p != profile) || only_teams.as_deref().is_some_and(|t| t != teams.to_string()) {
+            if only_profile.as_deref().is_some_and(|p| p != profile)
+                || only_teams
+                    .as_deref()
+                    .is_some_and(|t| t != teams.to_string())
+            {
                 continue;
             }
             let single = bench_single(GameConfig::profile(profile).unwrap(), teams, budget);
             report(profile, teams, "single", single);
             for n_envs in [16, 256] {
-                let batched = bench_batched(GameConfig::profile(profile).unwrap(), teams, n_envs, budget);
+                let batched =
+                    bench_batched(GameConfig::profile(profile).unwrap(), teams, n_envs, budget);
                 report(profile, teams, &format!("batch{n_envs}"), batched);
             }
         }
@@ -34,7 +52,11 @@ fn main() {
 }
 
 fn report(profile: &str, teams: Teams, mode: &str, steps_per_s: f64) {
-    println!("{profile:<8} {:<8} {mode:<8} {steps_per_s:>16.0} {:>12.0}", teams.to_string(), 1e9 / steps_per_s);
+    println!(
+        "{profile:<8} {:<8} {mode:<8} {steps_per_s:>16.0} {:>12.0}",
+        teams.to_string(),
+        1e9 / steps_per_s
+    );
 }
 
 /// One env: step, then write every defender's observation and concepts; reset at episode end.

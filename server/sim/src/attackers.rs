@@ -39,16 +39,29 @@ impl AttackerScript {
         let mut s = Self::default();
         match strategy {
             Strategy::Left | Strategy::Right => {
-                let side = if strategy == Strategy::Left { -1.0 } else { 1.0 };
+                let side = if strategy == Strategy::Left {
+                    -1.0
+                } else {
+                    1.0
+                };
                 let lane = rng.in_range(cfg.lane_x);
                 s.push([side * lane, rng.in_range(cfg.lane_low_y)]);
-                s.push([side * (lane + rng.uniform(-0.05, 0.05)).min(cfg.lane_x[1]), rng.in_range(cfg.lane_high_y)]);
-                s.push([side * rng.in_range(cfg.approach_x), rng.in_range(cfg.approach_y)]);
+                s.push([
+                    side * (lane + rng.uniform(-0.05, 0.05)).min(cfg.lane_x[1]),
+                    rng.in_range(cfg.lane_high_y),
+                ]);
+                s.push([
+                    side * rng.in_range(cfg.approach_x),
+                    rng.in_range(cfg.approach_y),
+                ]);
                 s.action_noise = rng.in_range(cfg.action_noise);
             }
             Strategy::Random => {
                 for _ in 0..cfg.random_waypoints.min(MAX_WAYPOINTS as u32) {
-                    s.push([rng.in_range(cfg.random_area_x), rng.in_range(cfg.random_area_y)]);
+                    s.push([
+                        rng.in_range(cfg.random_area_x),
+                        rng.in_range(cfg.random_area_y),
+                    ]);
                 }
                 s.action_noise = rng.in_range(cfg.random_action_noise);
             }
@@ -69,7 +82,15 @@ impl AttackerScript {
 
     /// Chooses this step's action. `pos`/`dir` are the attacker's true pose, `fort` the goal,
     /// `can_tag` says whether a defender is taggable now (asked only when the tag draw succeeds).
-    pub fn act(&mut self, pos: [f32; 2], dir: [f32; 2], fort: [f32; 2], can_tag: impl FnOnce() -> bool, cfg: &AttackerConfig, rng: &mut Rng) -> Action {
+    pub fn act(
+        &mut self,
+        pos: [f32; 2],
+        dir: [f32; 2],
+        fort: [f32; 2],
+        can_tag: impl FnOnce() -> bool,
+        cfg: &AttackerConfig,
+        rng: &mut Rng,
+    ) -> Action {
         let u_tag = rng.unit();
         let u_noise = rng.unit();
         let random_action = Action::from_index(rng.below(Action::COUNT));
@@ -79,10 +100,16 @@ impl AttackerScript {
         if u_noise < self.action_noise {
             return random_action;
         }
-        while self.next < self.n_waypoints && dist2(pos, self.waypoints[self.next]) < cfg.waypoint_radius * cfg.waypoint_radius {
+        while self.next < self.n_waypoints
+            && dist2(pos, self.waypoints[self.next]) < cfg.waypoint_radius * cfg.waypoint_radius
+        {
             self.next += 1;
         }
-        let goal = if self.next < self.n_waypoints { self.waypoints[self.next] } else { fort };
+        let goal = if self.next < self.n_waypoints {
+            self.waypoints[self.next]
+        } else {
+            fort
+        };
         let to = [goal[0] - pos[0], goal[1] - pos[1]];
         let bearing = (dir[0] * to[1] - dir[1] * to[0]).atan2(dir[0] * to[0] + dir[1] * to[1]);
         if bearing > cfg.turn_tolerance {
@@ -123,11 +150,20 @@ mod tests {
         s.push([1.0, 0.0]);
         let mut rng = Rng::new(1);
         // Facing +y, waypoint on the right: turn clockwise.
-        assert_eq!(s.act([0.0, 0.0], [0.0, 1.0], [0.0, 0.8], || false, &cfg, &mut rng), Action::RotateRight);
+        assert_eq!(
+            s.act([0.0, 0.0], [0.0, 1.0], [0.0, 0.8], || false, &cfg, &mut rng),
+            Action::RotateRight
+        );
         // Facing it: drive.
-        assert_eq!(s.act([0.0, 0.0], [1.0, 0.0], [0.0, 0.8], || false, &cfg, &mut rng), Action::Forward);
+        assert_eq!(
+            s.act([0.0, 0.0], [1.0, 0.0], [0.0, 0.8], || false, &cfg, &mut rng),
+            Action::Forward
+        );
         // Reached: the next goal is the fort, up and to the left: turn counter-clockwise.
-        assert_eq!(s.act([1.0, 0.0], [1.0, 0.0], [0.0, 0.8], || false, &cfg, &mut rng), Action::RotateLeft);
+        assert_eq!(
+            s.act([1.0, 0.0], [1.0, 0.0], [0.0, 0.8], || false, &cfg, &mut rng),
+            Action::RotateLeft
+        );
     }
 
     #[test]

@@ -29,7 +29,13 @@ pub struct BatchEnv {
 impl BatchEnv {
     /// `n_envs` games; episode `k` of the batch (counted over all environments, in order) uses
     /// seed `derive_seed(seed, k)`.
-    pub fn new(cfg: GameConfig, teams: Teams, choice: StrategyChoice, n_envs: usize, seed: u64) -> Result<Self, ConfigError> {
+    pub fn new(
+        cfg: GameConfig,
+        teams: Teams,
+        choice: StrategyChoice,
+        n_envs: usize,
+        seed: u64,
+    ) -> Result<Self, ConfigError> {
         let proto = Env::new(cfg, teams, choice)?;
         let (obs_len, concept_len) = (proto.observation_len(), proto.concept_len());
         let rows = n_envs * teams.defenders;
@@ -63,10 +69,17 @@ impl BatchEnv {
     /// Steps every environment with `actions` (`n_envs * n_defenders`, environment-major).
     pub fn step(&mut self, actions: &[Action]) {
         let nd = self.n_defenders();
-        assert_eq!(actions.len(), self.envs.len() * nd, "one action per defender per environment");
+        assert_eq!(
+            actions.len(),
+            self.envs.len() * nd,
+            "one action per defender per environment"
+        );
         for e in 0..self.envs.len() {
             let outcome = self.envs[e].step(&actions[e * nd..(e + 1) * nd]);
-            for (r, t) in self.rewards[e * nd..(e + 1) * nd].iter_mut().zip(self.envs[e].rewards()) {
+            for (r, t) in self.rewards[e * nd..(e + 1) * nd]
+                .iter_mut()
+                .zip(self.envs[e].rewards())
+            {
                 *r = t.total();
             }
             self.dones[e] = outcome.is_some();
@@ -84,8 +97,14 @@ impl BatchEnv {
         let env = &self.envs[e];
         for d in 0..nd {
             let row = e * nd + d;
-            env.write_observation(d, &mut self.obs[row * self.obs_len..(row + 1) * self.obs_len]);
-            env.write_concepts(d, &mut self.concepts[row * self.concept_len..(row + 1) * self.concept_len]);
+            env.write_observation(
+                d,
+                &mut self.obs[row * self.obs_len..(row + 1) * self.obs_len],
+            );
+            env.write_concepts(
+                d,
+                &mut self.concepts[row * self.concept_len..(row + 1) * self.concept_len],
+            );
             self.alive[row] = env.bodies()[d].alive;
         }
     }

@@ -49,7 +49,13 @@ pub enum ConceptKind {
 
 impl Concept {
     /// All five, in layout order.
-    pub const ALL: [Concept; 5] = [Concept::Range, Concept::Strategy, Concept::Target, Concept::Orientation, Concept::Position];
+    pub const ALL: [Concept; 5] = [
+        Concept::Range,
+        Concept::Strategy,
+        Concept::Target,
+        Concept::Orientation,
+        Concept::Position,
+    ];
     /// The hard model's concepts (all five).
     pub const HARD: [Concept; 5] = Self::ALL;
     /// The soft model's concepts (paper Section 5.1).
@@ -85,7 +91,11 @@ impl Concept {
 
     /// First node in the full layout for `n` opponents.
     pub fn full_offset(self, n: usize) -> usize {
-        Concept::ALL.iter().take_while(|c| **c != self).map(|c| c.width(n)).sum()
+        Concept::ALL
+            .iter()
+            .take_while(|c| **c != self)
+            .map(|c| c.width(n))
+            .sum()
     }
 
     /// Parses a comma-separated list such as `range,strategy` (or `all`, `hard`, `soft`, `none`).
@@ -96,7 +106,10 @@ impl Concept {
             "none" | "" => return Ok(Vec::new()),
             _ => {}
         }
-        let mut out: Vec<Concept> = s.split(',').map(|p| p.trim().parse()).collect::<Result<_, _>>()?;
+        let mut out: Vec<Concept> = s
+            .split(',')
+            .map(|p| p.trim().parse())
+            .collect::<Result<_, _>>()?;
         out.sort();
         out.dedup();
         Ok(out)
@@ -173,36 +186,75 @@ impl ConceptSchema {
                     full += 1;
                     node_labels.push(l);
                 }
-                groups.push(ConceptGroup { concept: c, kind: c.kind(), offset, len: node_labels.len() - offset, opponent, label });
+                groups.push(ConceptGroup {
+                    concept: c,
+                    kind: c.kind(),
+                    offset,
+                    len: node_labels.len() - offset,
+                    opponent,
+                    label,
+                });
             };
             match c {
                 Concept::Range => {
                     for j in 0..n {
                         let o = j + 1;
-                        push_group(Some(j), format!("Range: opponent {o}"), vec![format!("opponent {o} out of range"), format!("opponent {o} in range")]);
+                        push_group(
+                            Some(j),
+                            format!("Range: opponent {o}"),
+                            vec![
+                                format!("opponent {o} out of range"),
+                                format!("opponent {o} in range"),
+                            ],
+                        );
                     }
                 }
                 Concept::Strategy => {
-                    push_group(None, "Strategy".into(), Strategy::ALL.iter().map(|s| format!("attackers go {}", s.name())).collect());
+                    push_group(
+                        None,
+                        "Strategy".into(),
+                        Strategy::ALL
+                            .iter()
+                            .map(|s| format!("attackers go {}", s.name()))
+                            .collect(),
+                    );
                 }
                 Concept::Target => {
-                    push_group(None, "Target".into(), (1..=n).map(|o| format!("target is opponent {o}")).collect());
+                    push_group(
+                        None,
+                        "Target".into(),
+                        (1..=n).map(|o| format!("target is opponent {o}")).collect(),
+                    );
                 }
                 Concept::Orientation => {
                     for j in 0..n {
                         let o = j + 1;
-                        push_group(Some(j), format!("Orientation: opponent {o}"), vec![format!("bearing to opponent {o} (rad)")]);
+                        push_group(
+                            Some(j),
+                            format!("Orientation: opponent {o}"),
+                            vec![format!("bearing to opponent {o} (rad)")],
+                        );
                     }
                 }
                 Concept::Position => {
                     for j in 0..n {
                         let o = j + 1;
-                        push_group(Some(j), format!("Position: opponent {o}"), vec![format!("distance to opponent {o} (scaled)")]);
+                        push_group(
+                            Some(j),
+                            format!("Position: opponent {o}"),
+                            vec![format!("distance to opponent {o} (scaled)")],
+                        );
                     }
                 }
             }
         }
-        Self { n_opponents, concepts, groups, node_labels, full_index }
+        Self {
+            n_opponents,
+            concepts,
+            groups,
+            node_labels,
+            full_index,
+        }
     }
 
     /// All five concepts: the oracle's full layout and the hard model's (j = 5n + 3).
@@ -248,7 +300,9 @@ impl ConceptSchema {
     pub fn mask_of(&self, concepts: &[Concept]) -> Vec<bool> {
         let mut mask = vec![false; self.len()];
         for g in self.groups.iter().filter(|g| concepts.contains(&g.concept)) {
-            mask[g.offset..g.offset + g.len].iter_mut().for_each(|m| *m = true);
+            mask[g.offset..g.offset + g.len]
+                .iter_mut()
+                .for_each(|m| *m = true);
         }
         mask
     }
@@ -279,9 +333,15 @@ impl ConceptValues<'_> {
             out[2 * j + 1] = if r { 1.0 } else { 0.0 };
         }
         let s = 2 * n;
-        out[s..s + 3].iter_mut().enumerate().for_each(|(i, o)| *o = (i == self.strategy.index()) as u8 as f32);
+        out[s..s + 3]
+            .iter_mut()
+            .enumerate()
+            .for_each(|(i, o)| *o = (i == self.strategy.index()) as u8 as f32);
         let t = s + 3;
-        out[t..t + n].iter_mut().enumerate().for_each(|(i, o)| *o = (i == self.target) as u8 as f32);
+        out[t..t + n]
+            .iter_mut()
+            .enumerate()
+            .for_each(|(i, o)| *o = (i == self.target) as u8 as f32);
         out[t + n..t + 2 * n].copy_from_slice(self.bearing);
         out[t + 2 * n..t + 3 * n].copy_from_slice(self.position);
     }
@@ -303,7 +363,11 @@ mod tests {
     #[test]
     fn groups_tile_the_nodes() {
         for n in [1, 2, 3, 5] {
-            for concepts in [Concept::HARD.to_vec(), Concept::SOFT.to_vec(), vec![Concept::Target, Concept::Position]] {
+            for concepts in [
+                Concept::HARD.to_vec(),
+                Concept::SOFT.to_vec(),
+                vec![Concept::Target, Concept::Position],
+            ] {
                 let s = ConceptSchema::new(n, &concepts);
                 let mut next = 0;
                 for g in &s.groups {
@@ -322,12 +386,19 @@ mod tests {
     fn subsets_select_the_right_full_nodes() {
         let n = 3;
         let full: Vec<f32> = (0..5 * n + 3).map(|i| i as f32).collect();
-        for concepts in [vec![Concept::Target], vec![Concept::Strategy, Concept::Position], Concept::SOFT.to_vec(), Concept::HARD.to_vec()] {
+        for concepts in [
+            vec![Concept::Target],
+            vec![Concept::Strategy, Concept::Position],
+            Concept::SOFT.to_vec(),
+            Concept::HARD.to_vec(),
+        ] {
             let s = ConceptSchema::new(n, &concepts);
             let mut out = vec![0.0; s.len()];
             s.select(&full, &mut out);
-            let expected: Vec<f32> =
-                concepts.iter().flat_map(|c| (c.full_offset(n)..c.full_offset(n) + c.width(n)).map(|i| i as f32)).collect();
+            let expected: Vec<f32> = concepts
+                .iter()
+                .flat_map(|c| (c.full_offset(n)..c.full_offset(n) + c.width(n)).map(|i| i as f32))
+                .collect();
             assert_eq!(out, expected, "{concepts:?}");
         }
     }
@@ -342,15 +413,27 @@ mod tests {
 
     #[test]
     fn write_full_encodes_one_hots_and_values() {
-        let v = ConceptValues { in_range: &[true, false], strategy: Strategy::Right, target: 1, bearing: &[0.5, -1.0], position: &[-0.2, 1.0] };
+        let v = ConceptValues {
+            in_range: &[true, false],
+            strategy: Strategy::Right,
+            target: 1,
+            bearing: &[0.5, -1.0],
+            position: &[-0.2, 1.0],
+        };
         let mut out = [9.0; 13];
         v.write_full(&mut out);
-        assert_eq!(out, [0.0, 1.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.5, -1.0, -0.2, 1.0]);
+        assert_eq!(
+            out,
+            [0.0, 1.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.5, -1.0, -0.2, 1.0]
+        );
     }
 
     #[test]
     fn concept_lists_parse() {
-        assert_eq!(Concept::parse_list("strategy,range").unwrap(), vec![Concept::Range, Concept::Strategy]);
+        assert_eq!(
+            Concept::parse_list("strategy,range").unwrap(),
+            vec![Concept::Range, Concept::Strategy]
+        );
         assert_eq!(Concept::parse_list("soft").unwrap(), Concept::SOFT.to_vec());
         assert!(Concept::parse_list("range,speed").is_err());
     }

@@ -216,7 +216,11 @@ impl fmt::Display for ConfigError {
         if self.field.is_empty() {
             write!(f, "invalid game config: {}", self.message)
         } else {
-            write!(f, "invalid game config: field `{}`: {}", self.field, self.message)
+            write!(
+                f,
+                "invalid game config: field `{}`: {}",
+                self.field, self.message
+            )
         }
     }
 }
@@ -244,8 +248,15 @@ impl GameConfig {
                 contact_stiffness: 100.0,
                 max_steps: 100,
             },
-            actions: ActionConfig { forward_thrust: 3.0, backward_thrust: 3.0, rotation_step: 0.17 },
-            tagging: TagConfig { range: 0.8, half_angle: std::f32::consts::PI / 5.0 },
+            actions: ActionConfig {
+                forward_thrust: 3.0,
+                backward_thrust: 3.0,
+                rotation_step: 0.17,
+            },
+            tagging: TagConfig {
+                range: 0.8,
+                half_angle: std::f32::consts::PI / 5.0,
+            },
             spawn: SpawnConfig {
                 attacker_x: [-1.0, 1.0],
                 attacker_y: [-0.8, -0.64],
@@ -269,9 +280,21 @@ impl GameConfig {
                 random_action_noise: [0.2, 0.4],
                 tag_probability: [0.2, 0.4],
             },
-            rewards: RewardConfig { orientation: 0.01, miss: 0.05, tagged: 1.0, lose: 10.0, tag: 1.0, win: 10.0 },
-            observation: ObservationConfig { position_scale: 2.0, velocity_scale: 2.4 },
-            concepts: ConceptConfig { position_max_distance: 2.561_25 },
+            rewards: RewardConfig {
+                orientation: 0.01,
+                miss: 0.05,
+                tagged: 1.0,
+                lose: 10.0,
+                tag: 1.0,
+                win: 10.0,
+            },
+            observation: ObservationConfig {
+                position_scale: 2.0,
+                velocity_scale: 2.4,
+            },
+            concepts: ConceptConfig {
+                position_max_distance: 2.561_25,
+            },
             reality: RealityConfig {
                 actuation_noise: 0.0,
                 action_latency: 0,
@@ -312,7 +335,10 @@ impl GameConfig {
             "real" => Ok(Self::real()),
             other => Err(ConfigError {
                 field: "profile".into(),
-                message: format!("unknown profile `{other}` (expected one of: {})", PROFILES.join(", ")),
+                message: format!(
+                    "unknown profile `{other}` (expected one of: {})",
+                    PROFILES.join(", ")
+                ),
             }),
         }
     }
@@ -320,15 +346,25 @@ impl GameConfig {
     /// Parses a JSON config: the built-in profile named by `"profile"` (default `sim`) with the
     /// document's fields laid over it, then validated.
     pub fn from_json_str(text: &str) -> Result<Self, ConfigError> {
-        let doc: serde_json::Value = serde_json::from_str(text)
-            .map_err(|e| ConfigError { field: String::new(), message: format!("not valid JSON: {e}") })?;
+        let doc: serde_json::Value = serde_json::from_str(text).map_err(|e| ConfigError {
+            field: String::new(),
+            message: format!("not valid JSON: {e}"),
+        })?;
         let serde_json::Value::Object(overrides) = doc else {
-            return Err(ConfigError { field: String::new(), message: "expected a JSON object".into() });
+            return Err(ConfigError {
+                field: String::new(),
+                message: "expected a JSON object".into(),
+            });
         };
         let base_name = match overrides.get("profile") {
             None => "sim",
             Some(serde_json::Value::String(s)) => s.as_str(),
-            Some(_) => return Err(ConfigError { field: "profile".into(), message: "expected a string".into() }),
+            Some(_) => {
+                return Err(ConfigError {
+                    field: "profile".into(),
+                    message: "expected a string".into(),
+                })
+            }
         };
         // A file may name its own profile; it is based on `sim` unless it names a built-in one.
         let base = Self::profile(base_name).unwrap_or_else(|_| Self::sim());
@@ -369,12 +405,24 @@ impl GameConfig {
         v.within("world.damping", w.damping, 0.0, 1.0);
         v.positive("world.max_speed", w.max_speed);
         v.non_negative("world.contact_stiffness", w.contact_stiffness);
-        v.check("world.max_steps", w.max_steps > 0, || "must be at least 1".into());
-        v.check("world.agent_radius", 2.0 * w.agent_radius < (w.x_bounds[1] - w.x_bounds[0]).min(w.y_bounds[1] - w.y_bounds[0]), || {
-            "an agent must fit inside the arena".into()
+        v.check("world.max_steps", w.max_steps > 0, || {
+            "must be at least 1".into()
         });
-        let inside = |p: [f32; 2]| p[0] >= w.x_bounds[0] && p[0] <= w.x_bounds[1] && p[1] >= w.y_bounds[0] && p[1] <= w.y_bounds[1];
-        v.check("world.fort_center", inside(w.fort_center), || "must lie inside the arena (the wall counts)".into());
+        v.check(
+            "world.agent_radius",
+            2.0 * w.agent_radius
+                < (w.x_bounds[1] - w.x_bounds[0]).min(w.y_bounds[1] - w.y_bounds[0]),
+            || "an agent must fit inside the arena".into(),
+        );
+        let inside = |p: [f32; 2]| {
+            p[0] >= w.x_bounds[0]
+                && p[0] <= w.x_bounds[1]
+                && p[1] >= w.y_bounds[0]
+                && p[1] <= w.y_bounds[1]
+        };
+        v.check("world.fort_center", inside(w.fort_center), || {
+            "must lie inside the arena (the wall counts)".into()
+        });
         v.check("world.fort_radius", w.fort_radius > w.agent_radius * 0.5, || {
             "must exceed half the agent radius, or attackers pressed against the wall could never reach it".into()
         });
@@ -382,18 +430,35 @@ impl GameConfig {
         let a = &self.actions;
         v.non_negative("actions.forward_thrust", a.forward_thrust);
         v.non_negative("actions.backward_thrust", a.backward_thrust);
-        v.within("actions.rotation_step", a.rotation_step, 0.0, std::f32::consts::PI);
+        v.within(
+            "actions.rotation_step",
+            a.rotation_step,
+            0.0,
+            std::f32::consts::PI,
+        );
 
         v.positive("tagging.range", self.tagging.range);
-        v.within("tagging.half_angle", self.tagging.half_angle, 0.0, std::f32::consts::PI);
+        v.within(
+            "tagging.half_angle",
+            self.tagging.half_angle,
+            0.0,
+            std::f32::consts::PI,
+        );
 
         let s = &self.spawn;
         v.range_inside("spawn.attacker_x", s.attacker_x, w.x_bounds);
         v.range_inside("spawn.attacker_y", s.attacker_y, w.y_bounds);
         v.non_negative("spawn.defender_half_width", s.defender_half_width);
-        v.check("spawn.defender_slot", s.defender_slot.is_finite() && s.defender_slot >= 2.0 * w.agent_radius + s.min_gap, || {
-            format!("must be at least an agent's diameter plus spawn.min_gap (got {})", s.defender_slot)
-        });
+        v.check(
+            "spawn.defender_slot",
+            s.defender_slot.is_finite() && s.defender_slot >= 2.0 * w.agent_radius + s.min_gap,
+            || {
+                format!(
+                    "must be at least an agent's diameter plus spawn.min_gap (got {})",
+                    s.defender_slot
+                )
+            },
+        );
         v.range_inside("spawn.defender_y", s.defender_y, w.y_bounds);
         v.non_negative("spawn.min_gap", s.min_gap);
 
@@ -404,9 +469,12 @@ impl GameConfig {
             ("attackers.random_area_x", t.random_area_x),
         ] {
             v.ordered(name, r);
-            v.check(name, r[0].abs() <= w.x_bounds[1].max(-w.x_bounds[0]) && r[1].abs() <= w.x_bounds[1].max(-w.x_bounds[0]), || {
-                "must lie inside the arena".into()
-            });
+            v.check(
+                name,
+                r[0].abs() <= w.x_bounds[1].max(-w.x_bounds[0])
+                    && r[1].abs() <= w.x_bounds[1].max(-w.x_bounds[0]),
+                || "must lie inside the arena".into(),
+            );
         }
         for (name, r) in [
             ("attackers.lane_low_y", t.lane_low_y),
@@ -417,7 +485,12 @@ impl GameConfig {
             v.range_inside(name, r, w.y_bounds);
         }
         v.positive("attackers.waypoint_radius", t.waypoint_radius);
-        v.within("attackers.turn_tolerance", t.turn_tolerance, 0.0, std::f32::consts::PI);
+        v.within(
+            "attackers.turn_tolerance",
+            t.turn_tolerance,
+            0.0,
+            std::f32::consts::PI,
+        );
         v.probability_range("attackers.action_noise", t.action_noise);
         v.probability_range("attackers.random_action_noise", t.random_action_noise);
         v.probability_range("attackers.tag_probability", t.tag_probability);
@@ -433,13 +506,24 @@ impl GameConfig {
         ] {
             v.non_negative(name, x);
         }
-        v.positive("observation.position_scale", self.observation.position_scale);
-        v.positive("observation.velocity_scale", self.observation.velocity_scale);
-        v.positive("concepts.position_max_distance", self.concepts.position_max_distance);
+        v.positive(
+            "observation.position_scale",
+            self.observation.position_scale,
+        );
+        v.positive(
+            "observation.velocity_scale",
+            self.observation.velocity_scale,
+        );
+        v.positive(
+            "concepts.position_max_distance",
+            self.concepts.position_max_distance,
+        );
 
         let q = &self.reality;
         v.non_negative("reality.actuation_noise", q.actuation_noise);
-        v.check("reality.action_latency", q.action_latency <= 10, || "must be at most 10 steps".into());
+        v.check("reality.action_latency", q.action_latency <= 10, || {
+            "must be at most 10 steps".into()
+        });
         v.non_negative("reality.pose_noise_position", q.pose_noise_position);
         v.non_negative("reality.pose_noise_heading", q.pose_noise_heading);
         v.positive("reality.drive_off_speed", q.drive_off_speed);
@@ -473,32 +557,56 @@ struct Validator {
 impl Validator {
     fn check(&mut self, field: &str, ok: bool, message: impl FnOnce() -> String) {
         if !ok && self.error.is_none() {
-            self.error = Some(ConfigError { field: field.into(), message: message() });
+            self.error = Some(ConfigError {
+                field: field.into(),
+                message: message(),
+            });
         }
     }
     fn positive(&mut self, field: &str, x: f32) {
-        self.check(field, x.is_finite() && x > 0.0, || format!("must be a finite number > 0 (got {x})"));
+        self.check(field, x.is_finite() && x > 0.0, || {
+            format!("must be a finite number > 0 (got {x})")
+        });
     }
     fn non_negative(&mut self, field: &str, x: f32) {
-        self.check(field, x.is_finite() && x >= 0.0, || format!("must be a finite number >= 0 (got {x})"));
+        self.check(field, x.is_finite() && x >= 0.0, || {
+            format!("must be a finite number >= 0 (got {x})")
+        });
     }
     fn within(&mut self, field: &str, x: f32, lo: f32, hi: f32) {
-        self.check(field, x.is_finite() && x >= lo && x <= hi, || format!("must lie in [{lo}, {hi}] (got {x})"));
+        self.check(field, x.is_finite() && x >= lo && x <= hi, || {
+            format!("must lie in [{lo}, {hi}] (got {x})")
+        });
     }
     fn ordered(&mut self, field: &str, r: [f32; 2]) {
-        self.check(field, r[0].is_finite() && r[1].is_finite() && r[0] <= r[1], || {
-            format!("must be [low, high] with low <= high (got [{}, {}])", r[0], r[1])
-        });
+        self.check(
+            field,
+            r[0].is_finite() && r[1].is_finite() && r[0] <= r[1],
+            || {
+                format!(
+                    "must be [low, high] with low <= high (got [{}, {}])",
+                    r[0], r[1]
+                )
+            },
+        );
     }
     fn range_inside(&mut self, field: &str, r: [f32; 2], bounds: [f32; 2]) {
         self.ordered(field, r);
         self.check(field, r[0] >= bounds[0] && r[1] <= bounds[1], || {
-            format!("[{}, {}] must lie inside the arena's [{}, {}]", r[0], r[1], bounds[0], bounds[1])
+            format!(
+                "[{}, {}] must lie inside the arena's [{}, {}]",
+                r[0], r[1], bounds[0], bounds[1]
+            )
         });
     }
     fn probability_range(&mut self, field: &str, r: [f32; 2]) {
         self.ordered(field, r);
-        self.check(field, r[0] >= 0.0 && r[1] <= 1.0, || format!("probabilities must lie in [0, 1] (got [{}, {}])", r[0], r[1]));
+        self.check(field, r[0] >= 0.0 && r[1] <= 1.0, || {
+            format!(
+                "probabilities must lie in [0, 1] (got [{}, {}])",
+                r[0], r[1]
+            )
+        });
     }
     fn finish(self) -> Result<(), ConfigError> {
         self.error.map_or(Ok(()), Err)
@@ -518,7 +626,9 @@ mod tests {
 
     #[test]
     fn file_overrides_only_the_named_fields_of_its_profile() {
-        let c = GameConfig::from_json_str(r#"{"profile": "real", "actions": {"rotation_step": 0.1}}"#).unwrap();
+        let c =
+            GameConfig::from_json_str(r#"{"profile": "real", "actions": {"rotation_step": 0.1}}"#)
+                .unwrap();
         let mut expected = GameConfig::real();
         expected.actions.rotation_step = 0.1;
         assert_eq!(c, expected);
@@ -527,7 +637,10 @@ mod tests {
     #[test]
     fn full_dump_round_trips() {
         let real = GameConfig::real();
-        assert_eq!(GameConfig::from_json_str(&real.to_json_pretty()).unwrap(), real);
+        assert_eq!(
+            GameConfig::from_json_str(&real.to_json_pretty()).unwrap(),
+            real
+        );
     }
 
     #[test]
@@ -550,11 +663,20 @@ mod tests {
             (r#"{"world": {"damping": 1.5}}"#, "world.damping"),
             (r#"{"world": {"max_steps": 0}}"#, "world.max_steps"),
             (r#"{"world": {"x_bounds": [1.0, -1.0]}}"#, "world.x_bounds"),
-            (r#"{"spawn": {"attacker_y": [-0.9, -0.6]}}"#, "spawn.attacker_y"),
-            (r#"{"attackers": {"tag_probability": [0.2, 1.5]}}"#, "attackers.tag_probability"),
+            (
+                r#"{"spawn": {"attacker_y": [-0.9, -0.6]}}"#,
+                "spawn.attacker_y",
+            ),
+            (
+                r#"{"attackers": {"tag_probability": [0.2, 1.5]}}"#,
+                "attackers.tag_probability",
+            ),
             (r#"{"tagging": {"half_angle": 4.0}}"#, "tagging.half_angle"),
             (r#"{"rewards": {"win": -1.0}}"#, "rewards.win"),
-            (r#"{"reality": {"action_latency": 99}}"#, "reality.action_latency"),
+            (
+                r#"{"reality": {"action_latency": 99}}"#,
+                "reality.action_latency",
+            ),
         ] {
             let e = GameConfig::from_json_str(doc).unwrap_err();
             assert_eq!(e.field, field, "{doc}: {e}");
@@ -564,9 +686,20 @@ mod tests {
 
     #[test]
     fn malformed_documents_are_refused() {
-        assert!(GameConfig::from_json_str("{").unwrap_err().message.contains("not valid JSON"));
-        assert!(GameConfig::from_json_str("[1]").unwrap_err().message.contains("object"));
-        assert_eq!(GameConfig::from_json_str(r#"{"profile": 3}"#).unwrap_err().field, "profile");
+        assert!(GameConfig::from_json_str("{")
+            .unwrap_err()
+            .message
+            .contains("not valid JSON"));
+        assert!(GameConfig::from_json_str("[1]")
+            .unwrap_err()
+            .message
+            .contains("object"));
+        assert_eq!(
+            GameConfig::from_json_str(r#"{"profile": 3}"#)
+                .unwrap_err()
+                .field,
+            "profile"
+        );
     }
 
     #[test]

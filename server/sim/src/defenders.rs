@@ -24,7 +24,12 @@ pub enum DefenderKind {
 
 impl DefenderKind {
     /// Every reference defender.
-    pub const ALL: [DefenderKind; 4] = [DefenderKind::Noop, DefenderKind::Random, DefenderKind::SpinTag, DefenderKind::Heuristic];
+    pub const ALL: [DefenderKind; 4] = [
+        DefenderKind::Noop,
+        DefenderKind::Random,
+        DefenderKind::SpinTag,
+        DefenderKind::Heuristic,
+    ];
 
     /// Command-line name.
     pub fn name(self) -> &'static str {
@@ -40,7 +45,12 @@ impl DefenderKind {
 impl FromStr for DefenderKind {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
-        Self::ALL.into_iter().find(|k| k.name() == s).ok_or_else(|| format!("unknown defender `{s}` (expected noop, random, spin-tag or heuristic)"))
+        Self::ALL
+            .into_iter()
+            .find(|k| k.name() == s)
+            .ok_or_else(|| {
+                format!("unknown defender `{s}` (expected noop, random, spin-tag or heuristic)")
+            })
     }
 }
 
@@ -61,7 +71,10 @@ pub struct HeuristicParams {
 
 impl Default for HeuristicParams {
     fn default() -> Self {
-        Self { aim_tolerance: 0.12, advance_until: -0.45 }
+        Self {
+            aim_tolerance: 0.12,
+            advance_until: -0.45,
+        }
     }
 }
 
@@ -76,7 +89,11 @@ pub struct ReferenceDefenders {
 impl ReferenceDefenders {
     /// Defenders of `kind`; `seed` drives the random one.
     pub fn new(kind: DefenderKind, seed: u64) -> Self {
-        Self { kind, params: HeuristicParams::default(), rng: Rng::new(seed) }
+        Self {
+            kind,
+            params: HeuristicParams::default(),
+            rng: Rng::new(seed),
+        }
     }
 
     /// Sets the heuristic's knobs.

@@ -48,7 +48,14 @@ pub struct Body {
 impl Body {
     /// An alive body at rest at `pos`, facing `heading`.
     pub fn at(pos: [f32; 2], heading: f32) -> Self {
-        Self { pos, vel: [0.0; 2], heading, dir: [heading.cos(), heading.sin()], alive: true, obstacle: false }
+        Self {
+            pos,
+            vel: [0.0; 2],
+            heading,
+            dir: [heading.cos(), heading.sin()],
+            alive: true,
+            obstacle: false,
+        }
     }
 
     /// Sets the heading (wrapped to (-pi, pi]) and its direction vector.
@@ -134,8 +141,18 @@ impl Env {
     /// A game with these rules and team sizes, reset with seed 0.
     pub fn new(cfg: GameConfig, teams: Teams, choice: StrategyChoice) -> Result<Self, ConfigError> {
         cfg.validate()?;
-        if teams.defenders == 0 || teams.attackers == 0 || teams.defenders > Teams::MAX_PER_TEAM || teams.attackers > Teams::MAX_PER_TEAM {
-            return Err(ConfigError { field: "teams".into(), message: format!("each team needs 1 to {} agents (got {teams})", Teams::MAX_PER_TEAM) });
+        if teams.defenders == 0
+            || teams.attackers == 0
+            || teams.defenders > Teams::MAX_PER_TEAM
+            || teams.attackers > Teams::MAX_PER_TEAM
+        {
+            return Err(ConfigError {
+                field: "teams".into(),
+                message: format!(
+                    "each team needs 1 to {} agents (got {teams})",
+                    Teams::MAX_PER_TEAM
+                ),
+            });
         }
         let n = teams.total();
         let pairs = teams.defenders * teams.attackers;
@@ -164,8 +181,13 @@ impl Env {
             targets: vec![0; teams.defenders],
             rewards: vec![RewardTerms::default(); teams.defenders],
             seen: vec![SeenPose::default(); n],
-            sensed: cfg.reality.pose_noise_position > 0.0 || cfg.reality.pose_noise_heading > 0.0 || cfg.reality.velocity_from_poses,
-            tag_rule: TagRule { range: cfg.tagging.range, cos_half_angle: cfg.tagging.half_angle.cos() },
+            sensed: cfg.reality.pose_noise_position > 0.0
+                || cfg.reality.pose_noise_heading > 0.0
+                || cfg.reality.velocity_from_poses,
+            tag_rule: TagRule {
+                range: cfg.tagging.range,
+                cos_half_angle: cfg.tagging.half_angle.cos(),
+            },
             cfg,
         };
         env.reset(0);
@@ -215,7 +237,8 @@ impl Env {
             order.swap(k, rng.below(k + 1));
         }
         for (i, &k) in order[..nd].iter().enumerate() {
-            let x = w.fort_center[0] - half + slot * (k as f32 + 0.5) + rng.uniform(-jitter, jitter);
+            let x =
+                w.fort_center[0] - half + slot * (k as f32 + 0.5) + rng.uniform(-jitter, jitter);
             let pos = self.clamp_inside([x, rng.in_range(s.defender_y)]);
             self.bodies[i] = Body::at(pos, -PI / 2.0);
         }
@@ -236,7 +259,11 @@ impl Env {
     /// Advances one step with the defenders' actions; the attackers act by script.
     /// Returns the outcome once the episode has ended (stepping an ended episode does nothing).
     pub fn step(&mut self, defender_actions: &[Action]) -> Option<Outcome> {
-        assert_eq!(defender_actions.len(), self.teams.defenders, "one action per defender");
+        assert_eq!(
+            defender_actions.len(),
+            self.teams.defenders,
+            "one action per defender"
+        );
         if self.outcome.is_some() {
             return self.outcome;
         }
@@ -247,7 +274,14 @@ impl Env {
             let b = self.bodies[i];
             let fort = self.cfg.world.fort_center;
             let (rule, bodies, teams) = (self.tag_rule, &self.bodies, self.teams);
-            let a = self.scripts[j].act(b.pos, b.dir, fort, || rule.nearest(bodies, teams, i).is_some(), &self.cfg.attackers, &mut self.attacker_rng);
+            let a = self.scripts[j].act(
+                b.pos,
+                b.dir,
+                fort,
+                || rule.nearest(bodies, teams, i).is_some(),
+                &self.cfg.attackers,
+                &mut self.attacker_rng,
+            );
             self.chosen[i] = if b.alive { a } else { Action::Noop };
         }
         self.advance();
@@ -335,7 +369,11 @@ impl Env {
     /// Direction to the nearest of the left, right and bottom walls (the top holds the fort).
     fn exit_direction(&self, p: [f32; 2]) -> [f32; 2] {
         let w = &self.cfg.world;
-        let (l, r, b) = (p[0] - w.x_bounds[0], w.x_bounds[1] - p[0], p[1] - w.y_bounds[0]);
+        let (l, r, b) = (
+            p[0] - w.x_bounds[0],
+            w.x_bounds[1] - p[0],
+            p[1] - w.y_bounds[0],
+        );
         if l <= r && l <= b {
             [-1.0, 0.0]
         } else if r <= b {
@@ -386,7 +424,11 @@ impl Env {
                 }
                 let d = d2.sqrt();
                 // Coincident centres: push apart along x, lower index to the left.
-                let normal = if d > 1e-6 { [delta[0] / d, delta[1] / d] } else { [-1.0, 0.0] };
+                let normal = if d > 1e-6 {
+                    [delta[0] / d, delta[1] / d]
+                } else {
+                    [-1.0, 0.0]
+                };
                 let f = w.contact_stiffness * (min_d - d);
                 let (fx, fy) = (normal[0] * f, normal[1] * f);
                 self.forces[i][0] += fx;
@@ -404,7 +446,10 @@ impl Env {
                 if self.turns[i] != 0.0 {
                     b.set_heading(b.heading + self.turns[i]);
                 }
-                let mut v = [b.vel[0] * keep + self.forces[i][0] * scale, b.vel[1] * keep + self.forces[i][1] * scale];
+                let mut v = [
+                    b.vel[0] * keep + self.forces[i][0] * scale,
+                    b.vel[1] * keep + self.forces[i][1] * scale,
+                ];
                 let speed2 = v[0] * v[0] + v[1] * v[1];
                 if speed2 > w.max_speed * w.max_speed {
                     let k = w.max_speed / speed2.sqrt();
@@ -424,7 +469,9 @@ impl Env {
                 b.vel = v;
             } else if b.obstacle {
                 b.pos = [b.pos[0] + b.vel[0] * w.dt, b.pos[1] + b.vel[1] * w.dt];
-                let out = b.pos[0] < w.x_bounds[0] - r || b.pos[0] > w.x_bounds[1] + r || b.pos[1] < w.y_bounds[0] - r;
+                let out = b.pos[0] < w.x_bounds[0] - r
+                    || b.pos[0] > w.x_bounds[1] + r
+                    || b.pos[1] < w.y_bounds[0] - r;
                 if out {
                     b.obstacle = false;
                     b.vel = [0.0; 2];
@@ -436,7 +483,10 @@ impl Env {
     fn check_end(&self) -> Option<Outcome> {
         let w = &self.cfg.world;
         let attackers = &self.bodies[self.teams.defenders..];
-        if attackers.iter().any(|b| b.alive && dist2(b.pos, w.fort_center) < w.fort_radius * w.fort_radius) {
+        if attackers
+            .iter()
+            .any(|b| b.alive && dist2(b.pos, w.fort_center) < w.fort_radius * w.fort_radius)
+        {
             Some(Outcome::FortReached)
         } else if attackers.iter().all(|b| !b.alive) {
             Some(Outcome::AllTagged)
@@ -518,7 +568,10 @@ impl Env {
         let noisy = q.pose_noise_position > 0.0 || q.pose_noise_heading > 0.0;
         for (b, s) in self.bodies.iter().zip(self.seen.iter_mut()) {
             let (pos, dir) = if noisy {
-                let p = [b.pos[0] + q.pose_noise_position * self.noise_rng.normal(), b.pos[1] + q.pose_noise_position * self.noise_rng.normal()];
+                let p = [
+                    b.pos[0] + q.pose_noise_position * self.noise_rng.normal(),
+                    b.pos[1] + q.pose_noise_position * self.noise_rng.normal(),
+                ];
                 let h = b.heading + q.pose_noise_heading * self.noise_rng.normal();
                 (p, [h.cos(), h.sin()])
             } else {
@@ -662,7 +715,17 @@ impl Env {
         debug_assert_eq!(out.len(), self.observation_len());
         let (w, o) = (&self.cfg.world, &self.cfg.observation);
         let (ps, vs) = (1.0 / o.position_scale, 1.0 / o.velocity_scale);
-        let pose = |i: usize| if self.sensed { self.seen[i] } else { SeenPose { pos: self.bodies[i].pos, vel: self.bodies[i].vel, dir: self.bodies[i].dir } };
+        let pose = |i: usize| {
+            if self.sensed {
+                self.seen[i]
+            } else {
+                SeenPose {
+                    pos: self.bodies[i].pos,
+                    vel: self.bodies[i].vel,
+                    dir: self.bodies[i].dir,
+                }
+            }
+        };
         let me = pose(d);
         let [c, s] = me.dir;
         let cx = 0.5 * (w.x_bounds[0] + w.x_bounds[1]);
@@ -680,7 +743,10 @@ impl Env {
         ]);
         let nd = self.teams.defenders;
         let others = (0..nd).filter(|&i| i != d).chain(nd..self.teams.total());
-        for (slot, i) in out[OBS_PER_AGENT..].chunks_exact_mut(OBS_PER_AGENT).zip(others) {
+        for (slot, i) in out[OBS_PER_AGENT..]
+            .chunks_exact_mut(OBS_PER_AGENT)
+            .zip(others)
+        {
             let other = pose(i);
             let rel = [other.pos[0] - me.pos[0], other.pos[1] - me.pos[1]];
             let rv = [other.vel[0] - me.vel[0], other.vel[1] - me.vel[1]];
@@ -785,7 +851,8 @@ pub fn fast_atan2(y: f32, x: f32) -> f32 {
         t = (t - 1.0) / (t + 1.0);
     }
     let z = t * t;
-    a += (((8.053_744_5e-2 * z - 1.387_768_5e-1) * z + 1.997_771_1e-1) * z - 3.333_295e-1) * z * t + t;
+    a += (((8.053_744_5e-2 * z - 1.387_768_5e-1) * z + 1.997_771_1e-1) * z - 3.333_295e-1) * z * t
+        + t;
     if swap {
         a = FRAC_PI_2 - a;
     }
@@ -840,7 +907,10 @@ impl Env {
     fn clamp_inside(&self, p: [f32; 2]) -> [f32; 2] {
         let w = &self.cfg.world;
         let r = w.agent_radius;
-        [p[0].clamp(w.x_bounds[0] + r, w.x_bounds[1] - r), p[1].clamp(w.y_bounds[0] + r, w.y_bounds[1] - r)]
+        [
+            p[0].clamp(w.x_bounds[0] + r, w.x_bounds[1] - r),
+            p[1].clamp(w.y_bounds[0] + r, w.y_bounds[1] - r),
+        ]
     }
 }
 

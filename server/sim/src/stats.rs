@@ -20,7 +20,13 @@ impl Proportion {
     /// at rates of 0 and 1, unlike the normal approximation.
     pub fn wilson(successes: u64, trials: u64) -> Self {
         if trials == 0 {
-            return Self { successes, trials, rate: 0.0, low: 0.0, high: 1.0 };
+            return Self {
+                successes,
+                trials,
+                rate: 0.0,
+                low: 0.0,
+                high: 1.0,
+            };
         }
         let z = 1.959_963_984_540_054_f64;
         let n = trials as f64;
@@ -28,13 +34,23 @@ impl Proportion {
         let denom = 1.0 + z * z / n;
         let centre = (p + z * z / (2.0 * n)) / denom;
         let half = z * (p * (1.0 - p) / n + z * z / (4.0 * n * n)).sqrt() / denom;
-        Self { successes, trials, rate: p, low: (centre - half).max(0.0), high: (centre + half).min(1.0) }
+        Self {
+            successes,
+            trials,
+            rate: p,
+            low: (centre - half).max(0.0),
+            high: (centre + half).min(1.0),
+        }
     }
 }
 
 impl std::fmt::Display for Proportion {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "{:.3} [{:.3}, {:.3}] ({}/{})", self.rate, self.low, self.high, self.successes, self.trials)
+        write!(
+            f,
+            "{:.3} [{:.3}, {:.3}] ({}/{})",
+            self.rate, self.low, self.high, self.successes, self.trials
+        )
     }
 }
 
@@ -65,12 +81,21 @@ pub fn fisher_exact(a: u64, b: u64, c: u64, d: u64) -> f64 {
         // Hypergeometric probability of a table with `x` in the top-left cell.
         let (b, c) = (row1 - x, col1 - x);
         let d = n - row1 - c;
-        ln_fact(row1) + ln_fact(n - row1) + ln_fact(col1) + ln_fact(n - col1) - ln_fact(n) - ln_fact(x) - ln_fact(b) - ln_fact(c) - ln_fact(d)
+        ln_fact(row1) + ln_fact(n - row1) + ln_fact(col1) + ln_fact(n - col1)
+            - ln_fact(n)
+            - ln_fact(x)
+            - ln_fact(b)
+            - ln_fact(c)
+            - ln_fact(d)
     };
     let observed = ln_p(a);
     let lo = col1.saturating_sub(n - row1);
     let hi = row1.min(col1);
-    let p: f64 = (lo..=hi).map(ln_p).filter(|&lp| lp <= observed + 1e-7).map(f64::exp).sum();
+    let p: f64 = (lo..=hi)
+        .map(ln_p)
+        .filter(|&lp| lp <= observed + 1e-7)
+        .map(f64::exp)
+        .sum();
     p.min(1.0)
 }
 

@@ -28,7 +28,14 @@ impl Action {
     /// Number of actions (the width of a policy's action distribution).
     pub const COUNT: usize = 6;
     /// Every action, in index order.
-    pub const ALL: [Action; 6] = [Action::Noop, Action::Forward, Action::Backward, Action::RotateLeft, Action::RotateRight, Action::Tag];
+    pub const ALL: [Action; 6] = [
+        Action::Noop,
+        Action::Forward,
+        Action::Backward,
+        Action::RotateLeft,
+        Action::RotateRight,
+        Action::Tag,
+    ];
 
     /// The action with index `i` (`i < COUNT`).
     pub fn from_index(i: usize) -> Self {
@@ -42,7 +49,14 @@ impl Action {
 
     /// The action's wire and display name.
     pub fn name(self) -> &'static str {
-        ["noop", "forward", "backward", "rotate_left", "rotate_right", "tag"][self as usize]
+        [
+            "noop",
+            "forward",
+            "backward",
+            "rotate_left",
+            "rotate_right",
+            "tag",
+        ][self as usize]
     }
 }
 
@@ -76,7 +90,10 @@ impl Strategy {
 impl FromStr for Strategy {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
-        Strategy::ALL.into_iter().find(|x| x.name() == s).ok_or_else(|| format!("unknown strategy `{s}` (expected left, right or random)"))
+        Strategy::ALL
+            .into_iter()
+            .find(|x| x.name() == s)
+            .ok_or_else(|| format!("unknown strategy `{s}` (expected left, right or random)"))
     }
 }
 
@@ -103,7 +120,9 @@ impl FromStr for StrategyChoice {
         if s == "sampled" {
             Ok(Self::Sampled)
         } else {
-            s.parse().map(Self::Fixed).map_err(|e| format!("{e}, or sampled"))
+            s.parse()
+                .map(Self::Fixed)
+                .map_err(|e| format!("{e}, or sampled"))
         }
     }
 }
@@ -132,7 +151,10 @@ impl Teams {
 
     /// `n` versus `n`.
     pub fn equal(n: usize) -> Self {
-        Self { defenders: n, attackers: n }
+        Self {
+            defenders: n,
+            attackers: n,
+        }
     }
 
     /// All agents.
@@ -144,14 +166,22 @@ impl Teams {
 impl FromStr for Teams {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
-        let bad = || format!("team sizes `{s}` should look like 2v2 (defenders v attackers, each 1 to {})", Teams::MAX_PER_TEAM);
+        let bad = || {
+            format!(
+                "team sizes `{s}` should look like 2v2 (defenders v attackers, each 1 to {})",
+                Teams::MAX_PER_TEAM
+            )
+        };
         let (d, a) = s.split_once('v').ok_or_else(bad)?;
         let d: usize = d.trim().parse().map_err(|_| bad())?;
         let a: usize = a.trim().parse().map_err(|_| bad())?;
         if d == 0 || a == 0 || d > Teams::MAX_PER_TEAM || a > Teams::MAX_PER_TEAM {
             return Err(bad());
         }
-        Ok(Teams { defenders: d, attackers: a })
+        Ok(Teams {
+            defenders: d,
+            attackers: a,
+        })
     }
 }
 
@@ -209,7 +239,13 @@ mod tests {
     #[test]
     fn teams_parse_and_refuse() {
         assert_eq!("3v3".parse::<Teams>().unwrap(), Teams::equal(3));
-        assert_eq!("2v5".parse::<Teams>().unwrap(), Teams { defenders: 2, attackers: 5 });
+        assert_eq!(
+            "2v5".parse::<Teams>().unwrap(),
+            Teams {
+                defenders: 2,
+                attackers: 5
+            }
+        );
         for bad in ["", "3", "0v2", "2v0", "av2", "2v99"] {
             assert!(bad.parse::<Teams>().is_err(), "{bad}");
         }
@@ -217,8 +253,14 @@ mod tests {
 
     #[test]
     fn strategy_choice_parses() {
-        assert_eq!("sampled".parse::<StrategyChoice>().unwrap(), StrategyChoice::Sampled);
-        assert_eq!("left".parse::<StrategyChoice>().unwrap(), StrategyChoice::Fixed(Strategy::Left));
+        assert_eq!(
+            "sampled".parse::<StrategyChoice>().unwrap(),
+            StrategyChoice::Sampled
+        );
+        assert_eq!(
+            "left".parse::<StrategyChoice>().unwrap(),
+            StrategyChoice::Fixed(Strategy::Left)
+        );
         assert!("up".parse::<StrategyChoice>().is_err());
     }
 }

@@ -3,13 +3,21 @@
 
 use intervene_sim::defenders::{DefenderKind, ReferenceDefenders};
 use intervene_sim::rng::derive_seed;
-use intervene_sim::{Action, BatchEnv, Body, Concept, ConceptSchema, Env, GameConfig, Outcome, Strategy, StrategyChoice, TagEvent, Teams};
+use intervene_sim::{
+    Action, BatchEnv, Body, Concept, ConceptSchema, Env, GameConfig, Outcome, Strategy,
+    StrategyChoice, TagEvent, Teams,
+};
 use std::f32::consts::PI;
 
 const N: Action = Action::Noop;
 
 fn env(teams: &str) -> Env {
-    Env::new(GameConfig::sim(), teams.parse().unwrap(), StrategyChoice::Fixed(Strategy::Left)).unwrap()
+    Env::new(
+        GameConfig::sim(),
+        teams.parse().unwrap(),
+        StrategyChoice::Fixed(Strategy::Left),
+    )
+    .unwrap()
 }
 
 /// Puts agent `i` at `pos` facing `heading`, at rest, alive.
@@ -34,7 +42,10 @@ fn terminal_speed_under_constant_thrust_is_thrust_dt_over_damping() {
         e.step_all(&[Action::Forward, N]);
     }
     let v = e.bodies()[0].vel;
-    assert!((v[0] - 1.2 * (1.0 - 0.75f32.powi(15))).abs() < 1e-4, "{v:?}");
+    assert!(
+        (v[0] - 1.2 * (1.0 - 0.75f32.powi(15))).abs() < 1e-4,
+        "{v:?}"
+    );
     assert!(v[0] > 1.18);
     assert!(v[1].abs() < 1e-6);
     // The recurrence after one step from rest: 0.3 exactly.
@@ -59,7 +70,11 @@ fn rotation_turns_by_the_step_each_way_and_wraps() {
     assert_eq!(e.bodies()[0].pos, [0.0, 0.0]);
     let mut e = duel(([0.0, 0.0], PI - 0.1), ([0.9, 0.7], PI));
     e.step_all(&[Action::RotateLeft, N]);
-    assert!((e.bodies()[0].heading - (-PI + 0.07)).abs() < 1e-5, "{}", e.bodies()[0].heading);
+    assert!(
+        (e.bodies()[0].heading - (-PI + 0.07)).abs() < 1e-5,
+        "{}",
+        e.bodies()[0].heading
+    );
 }
 
 #[test]
@@ -70,11 +85,25 @@ fn agents_stay_inside_the_arena() {
         let mut rng = intervene_sim::rng::Rng::new(seed);
         for _ in 0..100 {
             // Mostly forward, so bodies hit the walls hard.
-            let actions: Vec<Action> = (0..10).map(|_| if rng.unit() < 0.6 { Action::Forward } else { Action::from_index(rng.below(5)) }).collect();
+            let actions: Vec<Action> = (0..10)
+                .map(|_| {
+                    if rng.unit() < 0.6 {
+                        Action::Forward
+                    } else {
+                        Action::from_index(rng.below(5))
+                    }
+                })
+                .collect();
             e.step_all(&actions);
             for b in e.bodies() {
-                assert!(b.pos[0] >= -1.0 + 0.05 - 1e-6 && b.pos[0] <= 1.0 - 0.05 + 1e-6, "{b:?}");
-                assert!(b.pos[1] >= -0.8 + 0.05 - 1e-6 && b.pos[1] <= 0.8 - 0.05 + 1e-6, "{b:?}");
+                assert!(
+                    b.pos[0] >= -1.0 + 0.05 - 1e-6 && b.pos[0] <= 1.0 - 0.05 + 1e-6,
+                    "{b:?}"
+                );
+                assert!(
+                    b.pos[1] >= -0.8 + 0.05 - 1e-6 && b.pos[1] <= 0.8 - 0.05 + 1e-6,
+                    "{b:?}"
+                );
             }
             if e.outcome().is_some() {
                 break;
@@ -107,16 +136,29 @@ fn overlapping_agents_push_each_other_apart() {
     let mut e = duel(([0.0, 0.0], 0.0), ([0.06, 0.0], PI));
     e.step_all(&[N, N]);
     // Overlap 0.04 -> force 4 each way -> velocity 0.4 after one step.
-    assert!((e.bodies()[0].vel[0] + 0.4).abs() < 1e-5, "{:?}", e.bodies()[0]);
+    assert!(
+        (e.bodies()[0].vel[0] + 0.4).abs() < 1e-5,
+        "{:?}",
+        e.bodies()[0]
+    );
     assert!((e.bodies()[1].vel[0] - 0.4).abs() < 1e-5);
 }
 
 #[test]
 fn tag_range_edges() {
-    for (dist, hit) in [(0.79, true), (0.8 - 1e-4, true), (0.8 + 1e-4, false), (0.9, false)] {
+    for (dist, hit) in [
+        (0.79, true),
+        (0.8 - 1e-4, true),
+        (0.8 + 1e-4, false),
+        (0.9, false),
+    ] {
         let mut e = duel(([0.0, 0.0], 0.0), ([dist, 0.0], PI));
         e.step_all(&[Action::Tag, N]);
-        assert_eq!(e.tag_events()[0] == TagEvent::Hit(1), hit, "distance {dist}");
+        assert_eq!(
+            e.tag_events()[0] == TagEvent::Hit(1),
+            hit,
+            "distance {dist}"
+        );
         assert_eq!(e.bodies()[1].alive, !hit);
     }
 }
@@ -124,11 +166,22 @@ fn tag_range_edges() {
 #[test]
 fn tag_angle_edges() {
     let half = PI / 5.0;
-    for (bearing, hit) in [(0.0, true), (half - 1e-3, true), (-(half - 1e-3), true), (half + 1e-3, false), (-(half + 1e-3), false), (PI, false)] {
+    for (bearing, hit) in [
+        (0.0, true),
+        (half - 1e-3, true),
+        (-(half - 1e-3), true),
+        (half + 1e-3, false),
+        (-(half + 1e-3), false),
+        (PI, false),
+    ] {
         let p = [0.5 * bearing.cos(), 0.5 * bearing.sin()];
         let mut e = duel(([0.0, 0.0], 0.0), (p, 0.0));
         e.step_all(&[Action::Tag, N]);
-        assert_eq!(e.tag_events()[0] == TagEvent::Hit(1), hit, "bearing {bearing}");
+        assert_eq!(
+            e.tag_events()[0] == TagEvent::Hit(1),
+            hit,
+            "bearing {bearing}"
+        );
         assert_eq!(e.tag_events()[0] == TagEvent::Miss, !hit);
     }
 }
@@ -143,7 +196,10 @@ fn a_tag_removes_only_the_nearest_taggable_opponent() {
     e.refresh();
     e.step_all(&[Action::Tag, N, N, N]);
     assert_eq!(e.tag_events()[0], TagEvent::Hit(2));
-    assert_eq!(e.bodies().iter().map(|b| b.alive).collect::<Vec<_>>(), [true, true, false, true]);
+    assert_eq!(
+        e.bodies().iter().map(|b| b.alive).collect::<Vec<_>>(),
+        [true, true, false, true]
+    );
     // The tagged attacker is frozen in place.
     assert_eq!(e.bodies()[2].pos, [0.3, -0.05]);
 }
@@ -232,13 +288,19 @@ fn range_concept_says_exactly_when_a_tag_would_hit() {
         e.reset(seed);
         let mut rng = intervene_sim::rng::Rng::new(seed);
         while e.outcome().is_none() {
-            let any_in_range: Vec<bool> = (0..3).map(|d| e.concepts(d).in_range.iter().any(|&r| r)).collect();
+            let any_in_range: Vec<bool> = (0..3)
+                .map(|d| e.concepts(d).in_range.iter().any(|&r| r))
+                .collect();
             let mut actions = vec![Action::Tag; 3];
             actions.extend((0..3).map(|_| Action::from_index(rng.below(5))));
             e.step_all(&actions);
             for (d, &r) in any_in_range.iter().enumerate() {
                 if e.bodies()[d].alive || e.tagged_last_step()[d] {
-                    assert_eq!(matches!(e.tag_events()[d], TagEvent::Hit(_)), r, "seed {seed} defender {d}");
+                    assert_eq!(
+                        matches!(e.tag_events()[d], TagEvent::Hit(_)),
+                        r,
+                        "seed {seed} defender {d}"
+                    );
                     checked += 1;
                 }
             }
@@ -285,21 +347,38 @@ fn tagged_opponents_have_defined_concept_values() {
 #[test]
 fn concept_nodes_follow_the_schema() {
     for n in [2, 3, 5] {
-        let e = Env::new(GameConfig::sim(), Teams::equal(n), StrategyChoice::Fixed(Strategy::Random)).unwrap();
+        let e = Env::new(
+            GameConfig::sim(),
+            Teams::equal(n),
+            StrategyChoice::Fixed(Strategy::Random),
+        )
+        .unwrap();
         let schema = ConceptSchema::full(n);
         assert_eq!(e.concept_len(), schema.len());
         let mut nodes = vec![0.0; schema.len()];
         e.write_concepts(0, &mut nodes);
-        for g in schema.groups.iter().filter(|g| g.kind == intervene_sim::ConceptKind::Discrete) {
+        for g in schema
+            .groups
+            .iter()
+            .filter(|g| g.kind == intervene_sim::ConceptKind::Discrete)
+        {
             let sum: f32 = nodes[g.offset..g.offset + g.len].iter().sum();
             assert_eq!(sum, 1.0, "{} is one-hot", g.label);
         }
         let s = schema.groups_of(Concept::Strategy).next().unwrap();
         assert_eq!(nodes[s.offset + Strategy::Random.index()], 1.0);
-        for g in schema.groups.iter().filter(|g| g.concept == Concept::Orientation) {
+        for g in schema
+            .groups
+            .iter()
+            .filter(|g| g.concept == Concept::Orientation)
+        {
             assert!(nodes[g.offset].abs() <= PI);
         }
-        for g in schema.groups.iter().filter(|g| g.concept == Concept::Position) {
+        for g in schema
+            .groups
+            .iter()
+            .filter(|g| g.concept == Concept::Position)
+        {
             assert!(nodes[g.offset].abs() <= 1.0);
         }
     }
@@ -318,9 +397,15 @@ fn observations_are_egocentric_and_ordered() {
     e.write_observation(0, &mut o);
     let near = |a: f32, b: f32| (a - b).abs() < 1e-5;
     // Self: alive, x, y, cos, sin.
-    assert!(near(o[0], 1.0) && near(o[1], 0.0) && near(o[2], 0.0) && near(o[3], 0.0) && near(o[4], 1.0));
+    assert!(
+        near(o[0], 1.0) && near(o[1], 0.0) && near(o[2], 0.0) && near(o[3], 0.0) && near(o[4], 1.0)
+    );
     // Teammate (agent 1) is to the right: forward 0, left -0.5 (scaled by 2); its heading is -pi/2 relative.
-    assert!(near(o[7], 1.0) && near(o[8], 0.0) && near(o[9], -0.25) && near(o[13], -1.0), "{:?}", &o[7..14]);
+    assert!(
+        near(o[7], 1.0) && near(o[8], 0.0) && near(o[9], -0.25) && near(o[13], -1.0),
+        "{:?}",
+        &o[7..14]
+    );
     // Opponent 1 (agent 2) is straight ahead, 0.4 away.
     assert!(near(o[15], 0.2) && near(o[16], 0.0), "{:?}", &o[14..21]);
     // Opponent 2 (agent 3) is to the left.
@@ -407,8 +492,16 @@ fn strategies_are_sampled_evenly_or_fixed() {
         e.reset(seed);
         counts[e.strategy().index()] += 1;
     }
-    assert!(counts.iter().all(|&c| (900..1100).contains(&c)), "{counts:?}");
-    let mut e = Env::new(GameConfig::sim(), Teams::equal(2), StrategyChoice::Fixed(Strategy::Right)).unwrap();
+    assert!(
+        counts.iter().all(|&c| (900..1100).contains(&c)),
+        "{counts:?}"
+    );
+    let mut e = Env::new(
+        GameConfig::sim(),
+        Teams::equal(2),
+        StrategyChoice::Fixed(Strategy::Right),
+    )
+    .unwrap();
     e.reset(5);
     assert_eq!(e.strategy(), Strategy::Right);
 }
@@ -419,7 +512,12 @@ fn left_and_right_attackers_stay_on_their_side() {
         // Where attackers cross the middle band of the arena (y in [-0.1, 0.4]): on their side.
         let (mut on_side, mut count) = (0, 0);
         for seed in 0..50 {
-            let mut e = Env::new(GameConfig::sim(), Teams::equal(2), StrategyChoice::Fixed(strategy)).unwrap();
+            let mut e = Env::new(
+                GameConfig::sim(),
+                Teams::equal(2),
+                StrategyChoice::Fixed(strategy),
+            )
+            .unwrap();
             e.reset(seed);
             while e.outcome().is_none() {
                 e.step(&[N, N]);
@@ -431,7 +529,10 @@ fn left_and_right_attackers_stay_on_their_side() {
                 }
             }
         }
-        assert!(on_side as f32 > 0.9 * count as f32, "{strategy}: {on_side} of {count}");
+        assert!(
+            on_side as f32 > 0.9 * count as f32,
+            "{strategy}: {on_side} of {count}"
+        );
     }
 }
 
@@ -449,7 +550,15 @@ fn unequal_and_large_teams_play() {
         assert_eq!(e.observation_len(), 7 * t.total());
         assert_eq!(e.concept_len(), 5 * t.attackers + 3);
     }
-    assert!(Env::new(GameConfig::sim(), Teams { defenders: 0, attackers: 2 }, StrategyChoice::Sampled).is_err());
+    assert!(Env::new(
+        GameConfig::sim(),
+        Teams {
+            defenders: 0,
+            attackers: 2
+        },
+        StrategyChoice::Sampled
+    )
+    .is_err());
 }
 
 #[test]
@@ -462,7 +571,9 @@ fn spawns_do_not_overlap() {
             for i in 0..b.len() {
                 assert!(b[i].pos[1] > if i < n { 0.6 } else { -0.8 });
                 for j in i + 1..b.len() {
-                    let d = ((b[i].pos[0] - b[j].pos[0]).powi(2) + (b[i].pos[1] - b[j].pos[1]).powi(2)).sqrt();
+                    let d = ((b[i].pos[0] - b[j].pos[0]).powi(2)
+                        + (b[i].pos[1] - b[j].pos[1]).powi(2))
+                    .sqrt();
                     assert!(d >= 0.1, "{n}v{n} seed {seed}: agents {i} and {j} at {d}");
                 }
             }
@@ -490,7 +601,15 @@ fn real_profile_delays_actions_by_one_step() {
 fn real_profile_tagged_agents_drive_off_as_obstacles() {
     let mut cfg = GameConfig::real();
     cfg.reality.action_latency = 0;
-    let mut e = Env::new(cfg, Teams { defenders: 1, attackers: 2 }, StrategyChoice::Sampled).unwrap();
+    let mut e = Env::new(
+        cfg,
+        Teams {
+            defenders: 1,
+            attackers: 2,
+        },
+        StrategyChoice::Sampled,
+    )
+    .unwrap();
     place(&mut e, 0, [0.3, 0.0], 0.0);
     place(&mut e, 1, [0.7, 0.0], PI); // nearest wall: right
     place(&mut e, 2, [-0.9, -0.7], 0.0);
@@ -516,7 +635,10 @@ fn real_profile_observations_are_noisy_with_finite_difference_velocities() {
     e.write_observation(0, &mut o);
     let truth = e.bodies()[0].pos;
     let (x, y) = (o[1], o[2] * 0.8);
-    assert!((x - truth[0]).abs() > 1e-6 || (y - truth[1]).abs() > 1e-6, "noisy pose");
+    assert!(
+        (x - truth[0]).abs() > 1e-6 || (y - truth[1]).abs() > 1e-6,
+        "noisy pose"
+    );
     assert!((x - truth[0]).abs() < 0.06 && (y - truth[1]).abs() < 0.06);
     // At rest, a finite-difference velocity is nonzero (noise / dt), the true one is zero.
     e.step(&[N, N]);
@@ -526,7 +648,14 @@ fn real_profile_observations_are_noisy_with_finite_difference_velocities() {
 
 #[test]
 fn batch_resets_ended_episodes_and_reports_their_outcome() {
-    let mut b = BatchEnv::new(GameConfig::sim(), Teams::equal(2), StrategyChoice::Sampled, 8, 11).unwrap();
+    let mut b = BatchEnv::new(
+        GameConfig::sim(),
+        Teams::equal(2),
+        StrategyChoice::Sampled,
+        8,
+        11,
+    )
+    .unwrap();
     let mut ended = 0;
     for _ in 0..250 {
         b.step(&vec![N; 16]);

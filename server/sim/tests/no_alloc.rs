@@ -58,7 +58,11 @@ fn stepping_allocates_nothing() {
             }
             batch.step(&batch_actions);
         }
-        assert_eq!(allocations(), before, "allocations during {episodes} episodes");
+        assert_eq!(
+            allocations(),
+            before,
+            "allocations during {episodes} episodes"
+        );
         assert!(episodes > 10);
     }
 }

@@ -13,13 +13,25 @@ use intervene_train::{Ppo, TrainConfig};
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
-    let iters: u64 = args.iter().position(|a| a == "--iters").and_then(|i| args.get(i + 1)).and_then(|s| s.parse().ok()).unwrap_or(2);
-    let variants: Vec<Variant> = match args.iter().position(|a| a == "--model").and_then(|i| args.get(i + 1)) {
+    let iters: u64 = args
+        .iter()
+        .position(|a| a == "--iters")
+        .and_then(|i| args.get(i + 1))
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(2);
+    let variants: Vec<Variant> = match args
+        .iter()
+        .position(|a| a == "--model")
+        .and_then(|i| args.get(i + 1))
+    {
         Some(v) => vec![v.parse().unwrap()],
         None => Variant::ALL.to_vec(),
     };
     let teams = Teams::equal(2);
-    println!("{:<6} {:>14} {:>14} {:>22} {:>16}", "model", "env steps/s", "samples/s", "ms per 32x50 update", "update samples/s");
+    println!(
+        "{:<6} {:>14} {:>14} {:>22} {:>16}",
+        "model", "env steps/s", "samples/s", "ms per 32x50 update", "update samples/s"
+    );
     for variant in variants {
         let device = Device::flex().autodiff();
         device.seed(0);

@@ -130,9 +130,17 @@ impl TrainConfig {
         self.game.validate().map_err(|e| e.to_string())?;
         self.model.validate().map_err(|e| format!("model: {e}"))?;
         if self.model.n_opponents != teams.attackers || self.model.obs_len != 7 * teams.total() {
-            return Err(format!("model: built for {} opponents and observations of {}, but the game is {teams}", self.model.n_opponents, self.model.obs_len));
+            return Err(format!(
+                "model: built for {} opponents and observations of {}, but the game is {teams}",
+                self.model.n_opponents, self.model.obs_len
+            ));
         }
-        let positive = [("batch_steps", self.batch_steps), ("seq_len", self.seq_len), ("minibatch_seqs", self.minibatch_seqs), ("epochs", self.epochs)];
+        let positive = [
+            ("batch_steps", self.batch_steps),
+            ("seq_len", self.seq_len),
+            ("minibatch_seqs", self.minibatch_seqs),
+            ("epochs", self.epochs),
+        ];
         if let Some((name, _)) = positive.iter().find(|(_, v)| *v == 0) {
             return Err(format!("{name} must be at least 1"));
         }
@@ -142,7 +150,11 @@ impl TrainConfig {
         if self.lr.iter().any(|&x| !(x > 0.0 && x.is_finite())) {
             return Err("lr must be positive".into());
         }
-        if self.clip <= 0.0 || self.value_clip <= 0.0 || self.max_grad_norm <= 0.0 || self.huber_delta <= 0.0 {
+        if self.clip <= 0.0
+            || self.value_clip <= 0.0
+            || self.max_grad_norm <= 0.0
+            || self.huber_delta <= 0.0
+        {
             return Err("clip, value_clip, max_grad_norm and huber_delta must be positive".into());
         }
         Ok(())

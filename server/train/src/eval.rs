@@ -53,10 +53,15 @@ pub struct EvalReport {
 }
 
 /// Plays `spec.episodes` episodes with `policy` on the defenders.
-pub fn evaluate(policy: &ConceptPolicy, spec: &EvalSpec, device: &burn::tensor::Device) -> anyhow::Result<EvalReport> {
+pub fn evaluate(
+    policy: &ConceptPolicy,
+    spec: &EvalSpec,
+    device: &burn::tensor::Device,
+) -> anyhow::Result<EvalReport> {
     let mut env = Env::new(spec.game.clone(), spec.teams, spec.strategy)?;
     anyhow::ensure!(
-        policy.config.n_opponents == spec.teams.attackers && policy.config.obs_len == env.observation_len(),
+        policy.config.n_opponents == spec.teams.attackers
+            && policy.config.obs_len == env.observation_len(),
         "the model was built for {} opponents and observations of {}, but the game is {}",
         policy.config.n_opponents,
         policy.config.obs_len,
@@ -66,12 +71,19 @@ pub fn evaluate(policy: &ConceptPolicy, spec: &EvalSpec, device: &burn::tensor::
     let schema = policy.schema().clone();
     let j = schema.len();
     let mut agent = PolicyAgent::new(policy, nd, device);
-    let mask_row: Vec<f32> = schema.mask_of(&spec.oracle).iter().map(|&m| m as u8 as f32).collect();
+    let mask_row: Vec<f32> = schema
+        .mask_of(&spec.oracle)
+        .iter()
+        .map(|&m| m as u8 as f32)
+        .collect();
     let mut overrides = NodeOverrides::none(nd, j);
     for d in 0..nd {
         overrides.mask[d * j..(d + 1) * j].copy_from_slice(&mask_row);
     }
-    let intervene = spec.oracle.iter().any(|c| policy.config.concepts.contains(c));
+    let intervene = spec
+        .oracle
+        .iter()
+        .any(|c| policy.config.concepts.contains(c));
     let mut wins = Vec::new();
     let mut by_strategy: BTreeMap<Strategy, (u64, u64)> = BTreeMap::new();
     let mut errors = ConceptErrors::default();
@@ -95,7 +107,11 @@ pub fn evaluate(policy: &ConceptPolicy, spec: &EvalSpec, device: &burn::tensor::
                 agent.act(&env, None, spec.sampling, &mut rng)
             };
             errors.add(&schema, &step.predicted, &step.oracle);
-            errors_by.entry(env.strategy()).or_default().add(&schema, &step.predicted, &step.oracle);
+            errors_by.entry(env.strategy()).or_default().add(
+                &schema,
+                &step.predicted,
+                &step.oracle,
+            );
             if let Some(o) = env.step(&step.actions) {
                 break o;
             }
@@ -112,7 +128,10 @@ pub fn evaluate(policy: &ConceptPolicy, spec: &EvalSpec, device: &burn::tensor::
         episodes: spec.episodes,
         oracle: spec.oracle.clone(),
         win_rate: Proportion::wilson(won, spec.episodes),
-        win_rate_by_strategy: by_strategy.into_iter().map(|(s, (n, w))| (s, Proportion::wilson(w, n))).collect(),
+        win_rate_by_strategy: by_strategy
+            .into_iter()
+            .map(|(s, (n, w))| (s, Proportion::wilson(w, n)))
+            .collect(),
         mean_length: steps as f64 / spec.episodes.max(1) as f64,
         concept_errors: errors.means(),
         concept_errors_by_strategy: errors_by.into_iter().map(|(s, e)| (s, e.means())).collect(),

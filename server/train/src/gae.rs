@@ -4,7 +4,16 @@
 
 /// Advantages and returns of one row: `rewards[t]`, `values[t]`, `dones[t]` (the episode ended
 /// after step t) for t in 0..T, and `last_value`, the value of the state after step T - 1.
-pub fn gae(rewards: &[f32], values: &[f32], dones: &[bool], last_value: f32, gamma: f32, lambda: f32, advantages: &mut [f32], returns: &mut [f32]) {
+pub fn gae(
+    rewards: &[f32],
+    values: &[f32],
+    dones: &[bool],
+    last_value: f32,
+    gamma: f32,
+    lambda: f32,
+    advantages: &mut [f32],
+    returns: &mut [f32],
+) {
     let t_len = rewards.len();
     let mut next_adv = 0.0;
     let mut next_value = last_value;
@@ -29,7 +38,16 @@ mod tests {
         // t=1: terminal: delta = 0 - 1 = -1; A1 = -1.
         // t=0: delta = 1 + 0.5*1 - 0.5 = 1; A0 = 1 + 0.25 * (-1) = 0.75.
         let (mut a, mut r) = ([0.0; 3], [0.0; 3]);
-        gae(&[1.0, 0.0, 2.0], &[0.5, 1.0, 1.0], &[false, true, false], 4.0, 0.5, 0.5, &mut a, &mut r);
+        gae(
+            &[1.0, 0.0, 2.0],
+            &[0.5, 1.0, 1.0],
+            &[false, true, false],
+            4.0,
+            0.5,
+            0.5,
+            &mut a,
+            &mut r,
+        );
         assert_eq!(a, [0.75, -1.0, 3.0]);
         assert_eq!(r, [1.25, 0.0, 4.0]);
     }
@@ -37,7 +55,16 @@ mod tests {
     #[test]
     fn lambda_one_gives_discounted_returns() {
         let (mut a, mut r) = ([0.0; 3], [0.0; 3]);
-        gae(&[1.0, 1.0, 1.0], &[0.0; 3], &[false; 3], 0.0, 0.9, 1.0, &mut a, &mut r);
+        gae(
+            &[1.0, 1.0, 1.0],
+            &[0.0; 3],
+            &[false; 3],
+            0.0,
+            0.9,
+            1.0,
+            &mut a,
+            &mut r,
+        );
         assert!((r[0] - (1.0 + 0.9 + 0.81)).abs() < 1e-6);
     }
 }

@@ -20,4 +20,4 @@ pub mod valuenorm;
 pub use config::TrainConfig;
 pub use eval::{evaluate, EvalReport, EvalSpec};
 pub use ppo::{IterationMetrics, Ppo};
-pub use run::{train, MetricsLine, Observer, RunEnd};
+pub use run::{train, MetricsLine, Observer, RunEnd, Start};

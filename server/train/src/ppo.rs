@@ -124,16 +124,31 @@ pub struct Ppo {
 
 impl Ppo {
     /// A fresh run (or, with `resume`, one continuing from a saved iteration and policy).
-    pub fn new(config: TrainConfig, policy: ConceptPolicy, device: &Device, resume: Option<(u64, u64, ValueNorm, ModuleOptimizer)>) -> anyhow::Result<Self> {
+    pub fn new(
+        config: TrainConfig,
+        policy: ConceptPolicy,
+        device: &Device,
+        resume: Option<(u64, u64, ValueNorm, ModuleOptimizer)>,
+    ) -> anyhow::Result<Self> {
         config.validate().map_err(anyhow::Error::msg)?;
         let teams = config.teams().map_err(anyhow::Error::msg)?;
         let (iteration, global_step, value_norm, optim) = resume.unwrap_or_else(|| {
-            let optim = AdamConfig::new().with_beta_1(config.adam_betas[0]).with_beta_2(config.adam_betas[1]).with_epsilon(config.adam_eps).init();
+            let optim = AdamConfig::new()
+                .with_beta_1(config.adam_betas[0])
+                .with_beta_2(config.adam_betas[1])
+                .with_epsilon(config.adam_eps)
+                .init();
             (0, 0, ValueNorm::new(config.value_norm_beta), optim)
         });
         let n_envs = config.n_envs();
         // A resumed run starts fresh episodes from a seed of its own iteration.
-        let envs = BatchEnv::new(config.game.clone(), teams, StrategyChoice::Sampled, n_envs, derive_seed(config.seed, 1_000_000 + iteration))?;
+        let envs = BatchEnv::new(
+            config.game.clone(),
+            teams,
+            StrategyChoice::Sampled,
+            n_envs,
+            derive_seed(config.seed, 1_000_000 + iteration),
+        )?;
         let rows = n_envs * teams.defenders;
         let infer_device = device.clone().inner();
         let layout = LossLayout::new(policy.schema(), device);
@@ -210,8 +225,12 @@ impl Ppo {
         let mut actions = vec![Action::Noop; rows];
         let mut oracle_step = vec![0.0f32; rows * j];
         for t in 0..=seq {
-            let obs = Tensor::<3>::from_data(TensorData::new(self.envs.obs().to_vec(), [rows, 1, obs_len]), dev);
-            let starts = Tensor::<2>::from_data(TensorData::new(self.starts.clone(), [rows, 1]), dev);
+            let obs = Tensor::<3>::from_data(
+                TensorData::new(self.envs.obs().to_vec(), [rows, 1, obs_len]),
+                dev,
+            );
+            let starts =
+                Tensor::<2>::from_data(TensorData::new(self.starts.clone(), [rows, 1]), dev);
             let out = infer.forward(obs, starts, self.state.clone(), None);
             let values = to_vec(out.value);
             if t == seq {
@@ -221,7 +240,10 @@ impl Ppo {
             self.state = out.state;
             let probs = to_vec(softmax(out.logits, 1));
             for r in 0..rows {
-                schema.select(&self.envs.concepts()[r * full_len..(r + 1) * full_len], &mut oracle_step[r * j..(r + 1) * j]);
+                schema.select(
+                    &self.envs.concepts()[r * full_len..(r + 1) * full_len],
+                    &mut oracle_step[r * j..(r + 1) * j],
+                );
             }
             if let Some(pred) = out.concepts {
                 errors.add(&schema, &to_vec(pred), &oracle_step);
@@ -236,13 +258,18 @@ impl Ppo {
                 b.values[k] = values[r];
                 b.starts[k] = self.starts[r];
                 b.alive[k] = self.envs.alive()[r] as u8 as f32;
-                b.obs[k * obs_len..(k + 1) * obs_len].copy_from_slice(&self.envs.obs()[r * obs_len..(r + 1) * obs_len]);
+                b.obs[k * obs_len..(k + 1) * obs_len]
+                    .copy_from_slice(&self.envs.obs()[r * obs_len..(r + 1) * obs_len]);
                 b.oracle[k * j..(k + 1) * j].copy_from_slice(&oracle_step[r * j..(r + 1) * j]);
             }
             self.envs.step(&actions);
             for e in 0..self.envs.len() {
                 let done = self.envs.dones()[e];
-                let team_reward: f64 = self.envs.rewards()[e * nd..(e + 1) * nd].iter().map(|&x| x as f64).sum::<f64>() / nd as f64;
+                let team_reward: f64 = self.envs.rewards()[e * nd..(e + 1) * nd]
+                    .iter()
+                    .map(|&x| x as f64)
+                    .sum::<f64>()
+                    / nd as f64;
                 self.episode_returns[e] += team_reward;
                 self.episode_lengths[e] += 1;
                 for d in 0..nd {
@@ -269,7 +296,11 @@ impl Ppo {
             metrics.episodic_return = Some(return_sum / ended as f64);
             metrics.episodic_length = Some(length_sum as f64 / ended as f64);
         }
-        metrics.concept_errors = errors.means().into_iter().map(|(c, e): (Concept, f64)| (c.name().to_string(), e)).collect();
+        metrics.concept_errors = errors
+            .means()
+            .into_iter()
+            .map(|(c, e): (Concept, f64)| (c.name().to_string(), e))
+            .collect();
         b
     }
 
@@ -278,13 +309,26 @@ impl Ppo {
         let (rows, seq) = (b.rows, b.seq);
         let n = rows * seq;
         // GAE on raw (denormalised) values.
-        let raw_values: Vec<f32> = b.values.iter().map(|&v| self.value_norm.denormalize(v)).collect();
+        let raw_values: Vec<f32> = b
+            .values
+            .iter()
+            .map(|&v| self.value_norm.denormalize(v))
+            .collect();
         let mut adv = vec![0.0f32; n];
         let mut ret = vec![0.0f32; n];
         for r in 0..rows {
             let s = r * seq..(r + 1) * seq;
             let last = self.value_norm.denormalize(b.last_values[r]);
-            gae(&b.rewards[s.clone()], &raw_values[s.clone()], &b.dones[s.clone()], last, cfg.gamma, cfg.gae_lambda, &mut adv[s.clone()], &mut ret[s]);
+            gae(
+                &b.rewards[s.clone()],
+                &raw_values[s.clone()],
+                &b.dones[s.clone()],
+                last,
+                cfg.gamma,
+                cfg.gae_lambda,
+                &mut adv[s.clone()],
+                &mut ret[s],
+            );
         }
         m.explained_variance = explained_variance(&raw_values, &ret);
         self.value_norm.update(&ret);
@@ -292,12 +336,18 @@ impl Ppo {
         // Advantages normalised over alive steps.
         let alive_n = b.alive.iter().sum::<f32>().max(1.0);
         let mean = adv.iter().zip(&b.alive).map(|(a, m)| a * m).sum::<f32>() / alive_n;
-        let var = adv.iter().zip(&b.alive).map(|(a, m)| m * (a - mean) * (a - mean)).sum::<f32>() / alive_n;
+        let var = adv
+            .iter()
+            .zip(&b.alive)
+            .map(|(a, m)| m * (a - mean) * (a - mean))
+            .sum::<f32>()
+            / alive_n;
         let std = var.sqrt() + 1e-5;
         let adv: Vec<f32> = adv.iter().map(|a| (a - mean) / std).collect();
 
         let lr = TrainConfig::schedule(cfg.lr, self.global_step, cfg.schedule_steps);
-        let ent_coef = TrainConfig::schedule(cfg.entropy_coef, self.global_step, cfg.schedule_steps);
+        let ent_coef =
+            TrainConfig::schedule(cfg.entropy_coef, self.global_step, cfg.schedule_steps);
         m.learning_rate = lr;
         m.entropy_coef = ent_coef;
         let obs_len = b.obs.len() / n;
@@ -329,18 +379,30 @@ impl Ppo {
                     out
                 };
                 let rows_mb = mb * seq;
-                let t1 = |v: Vec<f32>| Tensor::<2>::from_data(TensorData::new(v, [rows_mb, 1]), &dev);
-                let obs = Tensor::<3>::from_data(TensorData::new(gather(&b.obs, obs_len), [mb, seq, obs_len]), &dev);
-                let starts = Tensor::<2>::from_data(TensorData::new(gather(&b.starts, 1), [mb, seq]), &dev);
+                let t1 =
+                    |v: Vec<f32>| Tensor::<2>::from_data(TensorData::new(v, [rows_mb, 1]), &dev);
+                let obs = Tensor::<3>::from_data(
+                    TensorData::new(gather(&b.obs, obs_len), [mb, seq, obs_len]),
+                    &dev,
+                );
+                let starts =
+                    Tensor::<2>::from_data(TensorData::new(gather(&b.starts, 1), [mb, seq]), &dev);
                 let state = LstmState {
-                    hidden: Tensor::from_data(TensorData::new(gather_state(&b.init_hidden), [mb, hidden]), &dev),
-                    cell: Tensor::from_data(TensorData::new(gather_state(&b.init_cell), [mb, hidden]), &dev),
+                    hidden: Tensor::from_data(
+                        TensorData::new(gather_state(&b.init_hidden), [mb, hidden]),
+                        &dev,
+                    ),
+                    cell: Tensor::from_data(
+                        TensorData::new(gather_state(&b.init_cell), [mb, hidden]),
+                        &dev,
+                    ),
                 };
                 let mut actions = Vec::with_capacity(rows_mb);
                 for &r in chunk {
                     actions.extend_from_slice(&b.actions[r * seq..(r + 1) * seq]);
                 }
-                let actions = Tensor::<2, Int>::from_data(TensorData::new(actions, [rows_mb, 1]), &dev);
+                let actions =
+                    Tensor::<2, Int>::from_data(TensorData::new(actions, [rows_mb, 1]), &dev);
                 let old_logp = t1(gather(&b.logp, 1));
                 let advantage = t1(gather(&adv, 1));
                 let target = t1(gather(&targets, 1));
@@ -354,20 +416,47 @@ impl Ppo {
                 let log_ratio = logp.sub(old_logp);
                 let ratio = log_ratio.clone().exp();
                 let surr1 = ratio.clone().mul(advantage.clone());
-                let surr2 = ratio.clone().clamp(1.0 - cfg.clip, 1.0 + cfg.clip).mul(advantage);
-                let policy_loss = surr1.min_pair(surr2).mul(mask.clone()).sum().div(mask_sum.clone()).neg();
-                let entropy = logp_all.clone().exp().mul(logp_all).sum_dim(1).neg().mul(mask.clone()).sum().div(mask_sum.clone());
+                let surr2 = ratio
+                    .clone()
+                    .clamp(1.0 - cfg.clip, 1.0 + cfg.clip)
+                    .mul(advantage);
+                let policy_loss = surr1
+                    .min_pair(surr2)
+                    .mul(mask.clone())
+                    .sum()
+                    .div(mask_sum.clone())
+                    .neg();
+                let entropy = logp_all
+                    .clone()
+                    .exp()
+                    .mul(logp_all)
+                    .sum_dim(1)
+                    .neg()
+                    .mul(mask.clone())
+                    .sum()
+                    .div(mask_sum.clone());
                 let value = out.value;
-                let clipped = old_value.clone().add(value.clone().sub(old_value).clamp(-cfg.value_clip, cfg.value_clip));
-                let value_loss = huber(target.clone().sub(value), cfg.huber_delta).max_pair(huber(target.sub(clipped), cfg.huber_delta)).mean();
+                let clipped = old_value.clone().add(
+                    value
+                        .clone()
+                        .sub(old_value)
+                        .clamp(-cfg.value_clip, cfg.value_clip),
+                );
+                let value_loss = huber(target.clone().sub(value), cfg.huber_delta)
+                    .max_pair(huber(target.sub(clipped), cfg.huber_delta))
+                    .mean();
                 let concept = match &out.concepts {
                     Some(pred) => {
-                        let oracle = Tensor::<2>::from_data(TensorData::new(gather(&b.oracle, j), [rows_mb, j]), &dev);
+                        let oracle = Tensor::<2>::from_data(
+                            TensorData::new(gather(&b.oracle, j), [rows_mb, j]),
+                            &dev,
+                        );
                         concept_loss(pred.clone(), oracle, &self.layout, cfg.focal_gamma)
                     }
                     None => Tensor::zeros([1], &dev),
                 };
-                let loss = policy_loss.clone()
+                let loss = policy_loss
+                    .clone()
                     .sub(entropy.clone().mul_scalar(ent_coef))
                     .add(value_loss.clone().mul_scalar(cfg.value_coef))
                     .add(concept.clone().mul_scalar(cfg.concept_coef));
@@ -381,10 +470,17 @@ impl Ppo {
                 let r_ = ratio.detach();
                 let mk = mask.clone();
                 let ms = mask_sum.into_scalar::<f32>() as f64;
-                let masked_mean = |t: Tensor<2>| t.mul(mk.clone()).sum().into_scalar::<f32>() as f64 / ms;
+                let masked_mean =
+                    |t: Tensor<2>| t.mul(mk.clone()).sum().into_scalar::<f32>() as f64 / ms;
                 let approx_kl = masked_mean(r_.clone().sub_scalar(1.0).sub(lr_.clone()));
                 let old_kl = masked_mean(lr_.neg());
-                let clipfrac = masked_mean(r_.clone().sub_scalar(1.0).abs().greater_elem(cfg.clip).float());
+                let clipfrac = masked_mean(
+                    r_.clone()
+                        .sub_scalar(1.0)
+                        .abs()
+                        .greater_elem(cfg.clip)
+                        .float(),
+                );
                 if first_ratio.is_none() {
                     first_ratio = Some(masked_mean(r_));
                 }
@@ -420,7 +516,9 @@ fn huber(d: Tensor<2>, delta: f64) -> Tensor<2> {
     let a = d.abs();
     let quad = a.clone().clamp_max(delta);
     let lin = a.sub(quad.clone());
-    quad.powf_scalar(2.0).mul_scalar(0.5).add(lin.mul_scalar(delta))
+    quad.powf_scalar(2.0)
+        .mul_scalar(0.5)
+        .add(lin.mul_scalar(delta))
 }
 
 /// 1 - Var(returns - values) / Var(returns).
@@ -430,7 +528,12 @@ pub fn explained_variance(values: &[f32], returns: &[f32]) -> f64 {
     let mr = mean(&mut returns.iter().map(|&x| x as f64));
     let var_r = mean(&mut returns.iter().map(|&x| (x as f64 - mr).powi(2)));
     let md = mean(&mut returns.iter().zip(values).map(|(&r, &v)| (r - v) as f64));
-    let var_d = mean(&mut returns.iter().zip(values).map(|(&r, &v)| ((r - v) as f64 - md).powi(2)));
+    let var_d = mean(
+        &mut returns
+            .iter()
+            .zip(values)
+            .map(|(&r, &v)| ((r - v) as f64 - md).powi(2)),
+    );
     if var_r < 1e-12 {
         f64::NAN
     } else {
@@ -443,7 +546,11 @@ fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
 }
 
 /// Scales all gradients by one factor so that their global L2 norm is at most `max_norm`.
-pub fn clip_global_norm<M: Module>(module: &M, mut grads: GradientsParams, max_norm: f64) -> GradientsParams {
+pub fn clip_global_norm<M: Module>(
+    module: &M,
+    mut grads: GradientsParams,
+    max_norm: f64,
+) -> GradientsParams {
     struct SquaredNorm<'a> {
         grads: &'a GradientsParams,
         parts: Vec<Tensor<1>>,
@@ -466,7 +573,10 @@ pub fn clip_global_norm<M: Module>(module: &M, mut grads: GradientsParams, max_n
             }
         }
     }
-    let mut norm = SquaredNorm { grads: &grads, parts: Vec::new() };
+    let mut norm = SquaredNorm {
+        grads: &grads,
+        parts: Vec::new(),
+    };
     module.visit(&mut norm);
     if norm.parts.is_empty() {
         return grads;
@@ -474,7 +584,10 @@ pub fn clip_global_norm<M: Module>(module: &M, mut grads: GradientsParams, max_n
     let total = Tensor::cat(norm.parts, 0).sum().into_scalar::<f32>() as f64;
     let total = total.sqrt();
     if total > max_norm {
-        module.visit(&mut Scale { grads: &mut grads, factor: max_norm / (total + 1e-6) });
+        module.visit(&mut Scale {
+            grads: &mut grads,
+            factor: max_norm / (total + 1e-6),
+        });
     }
     grads
 }

@@ -59,30 +59,53 @@ pub enum RunEnd {
     Interrupted,
 }
 
+/// How a run begins.
+#[derive(Clone, Debug)]
+pub enum Start {
+    /// A new run in an empty folder.
+    New(TrainConfig),
+    /// Continue the run in the folder from its last checkpoint, optionally to a new total.
+    Resume {
+        /// Replaces the saved `total_steps` (to extend or shorten the run).
+        total_steps: Option<u64>,
+    },
+}
+
 /// Called after every iteration (progress bars, Rerun, ...).
 pub trait Observer {
     /// One iteration is done.
     fn iteration(&mut self, line: &MetricsLine, config: &TrainConfig);
 }
 
-/// Runs (or, with `resume`, continues) a training run in `dir`.
-pub fn train(dir: &Path, config: Option<TrainConfig>, resume: bool, device: &Device, stop: &AtomicBool, observer: &mut dyn Observer) -> Result<RunEnd> {
-    let (mut ppo, mut best) = if resume {
-        let (ppo, best) = load_run(dir, config.map(|c| c.total_steps), device)?;
-        (ppo, best)
-    } else {
-        let config = config.context("a new run needs a config")?;
-        if dir.join("latest").exists() {
-            bail!("{} already holds a run; pass --resume to continue it, or choose another folder", dir.display());
+/// Runs (or continues) a training run in `dir`.
+pub fn train(
+    dir: &Path,
+    start: Start,
+    device: &Device,
+    stop: &AtomicBool,
+    observer: &mut dyn Observer,
+) -> Result<RunEnd> {
+    let (mut ppo, mut best) = match start {
+        Start::Resume { total_steps } => load_run(dir, total_steps, device)?,
+        Start::New(config) => {
+            if dir.join("latest").exists() {
+                bail!("{} already holds a run; pass --resume to continue it, or choose another folder", dir.display());
+            }
+            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+            std::fs::write(
+                dir.join("config.json"),
+                serde_json::to_string_pretty(&config)?,
+            )?;
+            std::fs::write(dir.join("metrics.jsonl"), "")?;
+            device.seed(config.seed);
+            let policy = ConceptPolicy::init(config.model.clone(), device);
+            (Ppo::new(config, policy, device, None)?, None)
         }
-        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-        std::fs::write(dir.join("config.json"), serde_json::to_string_pretty(&config)?)?;
-        std::fs::write(dir.join("metrics.jsonl"), "")?;
-        device.seed(config.seed);
-        let policy = ConceptPolicy::init(config.model.clone(), device);
-        (Ppo::new(config, policy, device, None)?, None)
     };
-    let mut metrics_file = std::fs::OpenOptions::new().append(true).create(true).open(dir.join("metrics.jsonl"))?;
+    let mut metrics_file = std::fs::OpenOptions::new()
+        .append(true)
+        .create(true)
+        .open(dir.join("metrics.jsonl"))?;
     loop {
         if ppo.global_step >= ppo.config.total_steps {
             save_checkpoint(dir, &ppo, best)?;
@@ -95,7 +118,10 @@ pub fn train(dir: &Path, config: Option<TrainConfig>, resume: bool, device: &Dev
             return Ok(RunEnd::Interrupted);
         }
         let metrics = ppo.iterate();
-        let mut line = MetricsLine { metrics, eval_win_rate: None };
+        let mut line = MetricsLine {
+            metrics,
+            eval_win_rate: None,
+        };
         let cfg = ppo.config.clone();
         if cfg.eval_every > 0 && ppo.iteration % cfg.eval_every == 0 {
             let report = evaluate(&ppo.policy, &selection_spec(&cfg)?, &device.clone().inner())?;
@@ -104,7 +130,12 @@ pub fn train(dir: &Path, config: Option<TrainConfig>, resume: bool, device: &Dev
                 best = Some(report.win_rate.rate);
                 let best_dir = dir.join("best");
                 save_policy(&best_dir, &ppo.policy)?;
-                std::fs::write(best_dir.join("eval.json"), serde_json::to_string_pretty(&serde_json::json!({"iteration": ppo.iteration, "global_step": ppo.global_step, "report": report}))?)?;
+                std::fs::write(
+                    best_dir.join("eval.json"),
+                    serde_json::to_string_pretty(
+                        &serde_json::json!({"iteration": ppo.iteration, "global_step": ppo.global_step, "report": report}),
+                    )?,
+                )?;
             }
         }
         writeln!(metrics_file, "{}", serde_json::to_string(&line)?)?;
@@ -134,9 +165,20 @@ fn save_checkpoint(dir: &Path, ppo: &Ppo, best: Option<f64>) -> Result<()> {
     let tmp = dir.join("latest.tmp");
     let _ = std::fs::remove_dir_all(&tmp);
     save_policy(&tmp, &ppo.policy)?;
-    ppo.optim.to_record().save(tmp.join("optimizer.bpk")).map_err(|e| anyhow::anyhow!("saving the optimizer: {e}"))?;
-    let state = RunState { iteration: ppo.iteration, global_step: ppo.global_step, value_norm: ppo.value_norm.clone(), best_win_rate: best };
-    std::fs::write(tmp.join("state.json"), serde_json::to_string_pretty(&state)?)?;
+    ppo.optim
+        .to_record()
+        .save(tmp.join("optimizer.bpk"))
+        .map_err(|e| anyhow::anyhow!("saving the optimizer: {e}"))?;
+    let state = RunState {
+        iteration: ppo.iteration,
+        global_step: ppo.global_step,
+        value_norm: ppo.value_norm.clone(),
+        best_win_rate: best,
+    };
+    std::fs::write(
+        tmp.join("state.json"),
+        serde_json::to_string_pretty(&state)?,
+    )?;
     // Swap in: latest -> latest.old, latest.tmp -> latest; a crash in between leaves latest.old.
     let (latest, old) = (dir.join("latest"), dir.join("latest.old"));
     let _ = std::fs::remove_dir_all(&old);
@@ -156,23 +198,44 @@ fn latest_dir(dir: &Path) -> Result<PathBuf> {
             return Ok(p);
         }
     }
-    bail!("{} holds no checkpoint to resume (no latest/state.json)", dir.display())
+    bail!(
+        "{} holds no checkpoint to resume (no latest/state.json)",
+        dir.display()
+    )
 }
 
 fn load_run(dir: &Path, total_steps: Option<u64>, device: &Device) -> Result<(Ppo, Option<f64>)> {
-    let text = std::fs::read_to_string(dir.join("config.json")).with_context(|| format!("reading {}/config.json", dir.display()))?;
-    let mut config: TrainConfig = serde_json::from_str(&text).with_context(|| format!("parsing {}/config.json", dir.display()))?;
+    let text = std::fs::read_to_string(dir.join("config.json"))
+        .with_context(|| format!("reading {}/config.json", dir.display()))?;
+    let mut config: TrainConfig = serde_json::from_str(&text)
+        .with_context(|| format!("parsing {}/config.json", dir.display()))?;
     if let Some(t) = total_steps {
         config.total_steps = t;
     }
     let latest = latest_dir(dir)?;
-    let state: RunState = serde_json::from_str(&std::fs::read_to_string(latest.join("state.json"))?).context("parsing state.json")?;
+    let state: RunState =
+        serde_json::from_str(&std::fs::read_to_string(latest.join("state.json"))?)
+            .context("parsing state.json")?;
     let policy = load_policy(&latest, device)?;
-    anyhow::ensure!(policy.config == config.model, "the checkpoint's model differs from config.json's");
-    let record = OptimizerRecord::load(latest.join("optimizer.bpk")).map_err(|e| anyhow::anyhow!("loading the optimizer state: {e}"))?;
-    let optim = AdamConfig::new().with_beta_1(config.adam_betas[0]).with_beta_2(config.adam_betas[1]).with_epsilon(config.adam_eps).init().load_record(record);
+    anyhow::ensure!(
+        policy.config == config.model,
+        "the checkpoint's model differs from config.json's"
+    );
+    let record = OptimizerRecord::load(latest.join("optimizer.bpk"))
+        .map_err(|e| anyhow::anyhow!("loading the optimizer state: {e}"))?;
+    let optim = AdamConfig::new()
+        .with_beta_1(config.adam_betas[0])
+        .with_beta_2(config.adam_betas[1])
+        .with_epsilon(config.adam_eps)
+        .init()
+        .load_record(record);
     truncate_metrics(&dir.join("metrics.jsonl"), state.iteration)?;
-    let ppo = Ppo::new(config, policy, device, Some((state.iteration, state.global_step, state.value_norm, optim)))?;
+    let ppo = Ppo::new(
+        config,
+        policy,
+        device,
+        Some((state.iteration, state.global_step, state.value_norm, optim)),
+    )?;
     Ok((ppo, state.best_win_rate))
 }
 
@@ -190,8 +253,12 @@ fn truncate_metrics(path: &Path, iteration: u64) -> Result<()> {
 
 /// Reads `metrics.jsonl` (a torn last line, from a crash, is skipped).
 pub fn read_metrics(path: &Path) -> Result<Vec<MetricsLine>> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    Ok(text.lines().filter_map(|l| serde_json::from_str(l).ok()).collect())
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    Ok(text
+        .lines()
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .collect())
 }
 
 fn write_curves(dir: &Path) -> Result<()> {

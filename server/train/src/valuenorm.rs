@@ -18,7 +18,13 @@ pub struct ValueNorm {
 impl ValueNorm {
     /// Fresh statistics with moving-average weight `beta`.
     pub fn new(beta: f64) -> Self {
-        Self { beta, epsilon: 1e-5, running_mean: 0.0, running_mean_sq: 0.0, debiasing: 0.0 }
+        Self {
+            beta,
+            epsilon: 1e-5,
+            running_mean: 0.0,
+            running_mean_sq: 0.0,
+            debiasing: 0.0,
+        }
     }
 
     /// Debiased mean and variance.
@@ -64,7 +70,7 @@ mod tests {
     fn debiased_statistics_match_hand_computed_values() {
         let mut n = ValueNorm::new(0.9);
         n.update(&[1.0, 3.0]); // mean 2, mean_sq 5
-        // running: 0.2, 0.5, debias 0.1 -> mean 2, var 5 - 4 = 1.
+                               // running: 0.2, 0.5, debias 0.1 -> mean 2, var 5 - 4 = 1.
         let (m, v) = n.mean_var();
         assert!((m - 2.0).abs() < 1e-9 && (v - 1.0).abs() < 1e-9);
         n.update(&[4.0]); // running mean 0.18 + 0.4 = 0.58, sq 0.45 + 1.6 = 2.05, debias 0.19

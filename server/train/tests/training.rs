@@ -11,12 +11,18 @@ use intervene_policy::{ConceptPolicy, ModelConfig, Variant};
 use intervene_sim::{Concept, GameConfig, StrategyChoice, Teams};
 use intervene_train::ppo::clip_global_norm;
 use intervene_train::run::read_metrics;
-use intervene_train::{evaluate, train, EvalSpec, MetricsLine, Observer, Ppo, RunEnd, TrainConfig};
+use intervene_train::{
+    evaluate, train, EvalSpec, MetricsLine, Observer, Ppo, RunEnd, Start, TrainConfig,
+};
 use std::sync::atomic::AtomicBool;
 
 fn tiny(variant: Variant) -> TrainConfig {
     let teams = Teams::equal(2);
-    let mut c = TrainConfig::new(teams, GameConfig::sim(), ModelConfig::variant(variant, 28, 2));
+    let mut c = TrainConfig::new(
+        teams,
+        GameConfig::sim(),
+        ModelConfig::variant(variant, 28, 2),
+    );
     c.batch_steps = 1280;
     c.seq_len = 20;
     c.minibatch_seqs = 8;
@@ -43,10 +49,20 @@ fn a_tiny_run_keeps_losses_finite_and_learns_its_concepts() {
     let mut concept = Vec::new();
     for _ in 0..10 {
         let m = ppo.iterate();
-        for x in [m.policy_loss, m.value_loss, m.entropy, m.concept_loss, m.approx_kl] {
+        for x in [
+            m.policy_loss,
+            m.value_loss,
+            m.entropy,
+            m.concept_loss,
+            m.approx_kl,
+        ] {
             assert!(x.is_finite(), "{m:?}");
         }
-        assert!((m.ratio_start - 1.0).abs() < 0.05, "the first minibatch's ratio starts near 1: {}", m.ratio_start);
+        assert!(
+            (m.ratio_start - 1.0).abs() < 0.05,
+            "the first minibatch's ratio starts near 1: {}",
+            m.ratio_start
+        );
         // The rollout's concept errors, summed over the five concepts.
         concept.push(m.concept_errors.values().sum::<f64>());
     }
@@ -74,13 +90,31 @@ fn a_run_resumes_from_its_checkpoint_with_nothing_lost() {
     let dir = scratch("resume");
     let stop = AtomicBool::new(false);
     let mut obs = Quiet(0);
-    assert_eq!(train(&dir, Some(tiny(Variant::Soft)), false, &dev, &stop, &mut obs).unwrap(), RunEnd::Finished);
+    assert_eq!(
+        train(&dir, Start::New(tiny(Variant::Soft)), &dev, &stop, &mut obs).unwrap(),
+        RunEnd::Finished
+    );
     assert_eq!(obs.0, 4);
-    for f in ["config.json", "metrics.jsonl", "curves.svg", "latest/model.json", "latest/weights.bpk", "latest/optimizer.bpk", "latest/state.json", "best/model.json", "best/eval.json"] {
+    for f in [
+        "config.json",
+        "metrics.jsonl",
+        "curves.svg",
+        "latest/model.json",
+        "latest/weights.bpk",
+        "latest/optimizer.bpk",
+        "latest/state.json",
+        "best/model.json",
+        "best/eval.json",
+    ] {
         assert!(dir.join(f).exists(), "{f}");
     }
     // A second start in the same folder without --resume is refused.
-    assert!(train(&dir, Some(tiny(Variant::Soft)), false, &dev, &stop, &mut obs).unwrap_err().to_string().contains("--resume"));
+    assert!(
+        train(&dir, Start::New(tiny(Variant::Soft)), &dev, &stop, &mut obs)
+            .unwrap_err()
+            .to_string()
+            .contains("--resume")
+    );
     // Simulate metrics written after the last checkpoint (a crash), then resume to more steps.
     let metrics = dir.join("metrics.jsonl");
     let mut text = std::fs::read_to_string(&metrics).unwrap();
@@ -88,13 +122,25 @@ fn a_run_resumes_from_its_checkpoint_with_nothing_lost() {
     extra["iteration"] = serde_json::json!(5);
     text.push_str(&format!("{extra}\n{{torn"));
     std::fs::write(&metrics, text).unwrap();
-    let mut longer = tiny(Variant::Soft);
-    longer.total_steps = 1280 * 6;
-    assert_eq!(train(&dir, Some(longer), true, &dev, &stop, &mut obs).unwrap(), RunEnd::Finished);
+    assert_eq!(
+        train(
+            &dir,
+            Start::Resume {
+                total_steps: Some(1280 * 6)
+            },
+            &dev,
+            &stop,
+            &mut obs
+        )
+        .unwrap(),
+        RunEnd::Finished
+    );
     let lines = read_metrics(&metrics).unwrap();
     let iterations: Vec<u64> = lines.iter().map(|l| l.metrics.iteration).collect();
     assert_eq!(iterations, [1, 2, 3, 4, 5, 6]);
-    assert!(lines.windows(2).all(|w| w[1].metrics.global_step > w[0].metrics.global_step));
+    assert!(lines
+        .windows(2)
+        .all(|w| w[1].metrics.global_step > w[0].metrics.global_step));
 }
 
 #[test]
@@ -102,13 +148,35 @@ fn a_stop_request_saves_and_ends_the_run() {
     let dev = device();
     let dir = scratch("stop");
     let stop = AtomicBool::new(true);
-    assert_eq!(train(&dir, Some(tiny(Variant::Base)), false, &dev, &stop, &mut Quiet(0)).unwrap(), RunEnd::Interrupted);
+    assert_eq!(
+        train(
+            &dir,
+            Start::New(tiny(Variant::Base)),
+            &dev,
+            &stop,
+            &mut Quiet(0)
+        )
+        .unwrap(),
+        RunEnd::Interrupted
+    );
     assert!(dir.join("latest/state.json").exists());
     // Resuming a folder without a checkpoint is a clear error.
     let empty = scratch("empty");
     std::fs::create_dir_all(&empty).unwrap();
-    std::fs::write(empty.join("config.json"), serde_json::to_string(&tiny(Variant::Base)).unwrap()).unwrap();
-    let e = train(&empty, None, true, &dev, &AtomicBool::new(false), &mut Quiet(0)).unwrap_err().to_string();
+    std::fs::write(
+        empty.join("config.json"),
+        serde_json::to_string(&tiny(Variant::Base)).unwrap(),
+    )
+    .unwrap();
+    let e = train(
+        &empty,
+        Start::Resume { total_steps: None },
+        &dev,
+        &AtomicBool::new(false),
+        &mut Quiet(0),
+    )
+    .unwrap_err()
+    .to_string();
     assert!(e.contains("no checkpoint"), "{e}");
 }
 
@@ -129,9 +197,23 @@ fn evaluation_is_repeatable_and_splits_by_strategy() {
     let a = evaluate(&policy, &spec, &dev).unwrap();
     let b = evaluate(&policy, &spec, &dev).unwrap();
     assert_eq!(a.wins, b.wins);
-    assert_eq!(a.win_rate_by_strategy.values().map(|p| p.trials).sum::<u64>(), 12);
+    assert_eq!(
+        a.win_rate_by_strategy
+            .values()
+            .map(|p| p.trials)
+            .sum::<u64>(),
+        12
+    );
     assert_eq!(a.concept_errors.len(), 5);
-    let iv = evaluate(&policy, &EvalSpec { oracle: vec![Concept::Range, Concept::Target], ..spec.clone() }, &dev).unwrap();
+    let iv = evaluate(
+        &policy,
+        &EvalSpec {
+            oracle: vec![Concept::Range, Concept::Target],
+            ..spec.clone()
+        },
+        &dev,
+    )
+    .unwrap();
     assert_eq!(iv.oracle, vec![Concept::Range, Concept::Target]);
     // A model for another team size is refused.
     let other = ConceptPolicy::init(ModelConfig::variant(Variant::Hard, 42, 3), &dev);

@@ -1,0 +1,74 @@
+//! The models a dashboard can play: every checkpoint folder under the models directory
+//! (`assets/models/<name>/model.json` + `weights.bpk`), or freshly initialised stand-ins when a
+//! team size has none, so that the dashboard runs on a fresh clone before any training.
+
+use anyhow::{Context, Result};
+use burn::tensor::Device;
+use intervene_policy::{load_policy, ConceptPolicy, ModelConfig, Variant};
+use intervene_sim::Teams;
+use std::path::Path;
+
+/// One playable model.
+#[derive(Clone, Debug)]
+pub struct Model {
+    /// Name shown to users (the folder name).
+    pub name: String,
+    /// Team sizes it plays.
+    pub teams: Teams,
+    /// The policy (inference mode).
+    pub policy: ConceptPolicy,
+    /// Trained weights, or a fresh initialisation.
+    pub trained: bool,
+}
+
+/// Every model folder in `dir` (sorted by name); untrained hard, soft and base 2v2 models are
+/// added for any variant missing there.
+pub fn load_models(dir: &Path, device: &Device) -> Result<Vec<Model>> {
+    let mut models = Vec::new();
+    if dir.exists() {
+        let mut entries: Vec<_> = std::fs::read_dir(dir)
+            .with_context(|| format!("reading {}", dir.display()))?
+            .filter_map(|e| e.ok())
+            .collect();
+        entries.sort_by_key(|e| e.file_name());
+        for entry in entries {
+            let path = entry.path();
+            if !path.join("model.json").exists() {
+                continue;
+            }
+            let policy = load_policy(&path, device)
+                .with_context(|| format!("loading the model in {}", path.display()))?;
+            let c = &policy.config;
+            let teams = Teams {
+                defenders: c.obs_len / 7 - c.n_opponents,
+                attackers: c.n_opponents,
+            };
+            models.push(Model {
+                name: entry.file_name().to_string_lossy().into_owned(),
+                teams,
+                policy: policy.valid(),
+                trained: true,
+            });
+        }
+    }
+    let teams = Teams::equal(2);
+    for variant in Variant::ALL {
+        if !models
+            .iter()
+            .any(|m| m.policy.config.variant == variant.name() && m.teams == teams)
+        {
+            device.seed(7);
+            let policy = ConceptPolicy::init(
+                ModelConfig::variant(variant, 7 * teams.total(), teams.attackers),
+                device,
+            );
+            models.push(Model {
+                name: format!("untrained-{}-{teams}", variant.name()),
+                teams,
+                policy: policy.valid(),
+                trained: false,
+            });
+        }
+    }
+    Ok(models)
+}

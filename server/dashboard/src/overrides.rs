@@ -1,0 +1,343 @@
+//! Operator overrides and oracle groups, turned into the (mask, values) pair over concept nodes
+//! that the model's intervention path takes (paper Section 4.3): the same path serves the operator
+//! and the oracle. Operator overrides win over the oracle on the nodes they share.
+
+use crate::protocol::{ErrorCode, OverrideItem, OverrideMode, ServerMessage};
+use intervene_policy::NodeOverrides;
+use intervene_sim::{Concept, ConceptSchema, Env, Strategy};
+
+/// Overrides and oracle groups in force in a session.
+#[derive(Clone, Debug, Default)]
+pub struct Overrides {
+    /// Operator overrides, one per (defender, concept, opponent).
+    pub items: Vec<OverrideItem>,
+    /// Concepts set to their true values by the oracle.
+    pub oracle: Vec<Concept>,
+}
+
+/// A validated override's nodes: `(node, value)` pairs of one defender.
+type Nodes = Vec<(usize, f32)>;
+
+fn refuse(code: ErrorCode, message: String) -> ServerMessage {
+    crate::protocol::error(code, message)
+}
+
+/// Checks an override against the model's schema and returns the nodes it sets.
+pub fn nodes_of(
+    schema: &ConceptSchema,
+    concept: Concept,
+    opponent: Option<usize>,
+    value: &serde_json::Value,
+) -> Result<Nodes, ServerMessage> {
+    if !schema.concepts.contains(&concept) {
+        return Err(refuse(
+            ErrorCode::Unsupported,
+            format!(
+                "this model has no {concept} concept (it has: {})",
+                names(&schema.concepts)
+            ),
+        ));
+    }
+    let n = schema.n_opponents;
+    let per_opponent = matches!(
+        concept,
+        Concept::Range | Concept::Orientation | Concept::Position
+    );
+    let group = if per_opponent {
+        let j = opponent.ok_or_else(|| {
+            refuse(
+                ErrorCode::OutOfRange,
+                format!("{concept} needs an opponent (0 to {})", n - 1),
+            )
+        })?;
+        if j >= n {
+            return Err(refuse(
+                ErrorCode::OutOfRange,
+                format!("opponent {j} does not exist (0 to {})", n - 1),
+            ));
+        }
+        schema
+            .groups_of(concept)
+            .nth(j)
+            .expect("one group per opponent")
+    } else {
+        if opponent.is_some() {
+            return Err(refuse(
+                ErrorCode::OutOfRange,
+                format!("{concept} takes no opponent"),
+            ));
+        }
+        schema.groups_of(concept).next().expect("one group")
+    };
+    let one_hot = |k: usize| {
+        (0..group.len)
+            .map(|i| (group.offset + i, (i == k) as u8 as f32))
+            .collect::<Nodes>()
+    };
+    let bad = |what: &str| {
+        refuse(
+            ErrorCode::OutOfRange,
+            format!("{concept} takes {what} (got {value})"),
+        )
+    };
+    match concept {
+        Concept::Strategy => {
+            let s: Strategy = value
+                .as_str()
+                .and_then(|s| s.parse().ok())
+                .ok_or_else(|| bad("\"left\", \"right\" or \"random\""))?;
+            Ok(one_hot(s.index()))
+        }
+        Concept::Range => {
+            let in_range = value
+                .as_bool()
+                .ok_or_else(|| bad("true (in range) or false"))?;
+            Ok(one_hot(in_range as usize))
+        }
+        Concept::Target => {
+            let j = value
+                .as_u64()
+                .filter(|&j| (j as usize) < n)
+                .ok_or_else(|| bad(&format!("an opponent index from 0 to {}", n - 1)))?;
+            Ok(one_hot(j as usize))
+        }
+        Concept::Orientation => {
+            let x = value
+                .as_f64()
+                .filter(|x| x.abs() <= std::f64::consts::PI + 1e-9)
+                .ok_or_else(|| bad("radians in [-pi, pi]"))?;
+            Ok(vec![(group.offset, x as f32)])
+        }
+        Concept::Position => {
+            let x = value
+                .as_f64()
+                .filter(|x| x.abs() <= 1.0 + 1e-9)
+                .ok_or_else(|| bad("a scaled distance in [-1, 1]"))?;
+            Ok(vec![(group.offset, x as f32)])
+        }
+    }
+}
+
+fn names(cs: &[Concept]) -> String {
+    if cs.is_empty() {
+        "none".into()
+    } else {
+        cs.iter().map(|c| c.name()).collect::<Vec<_>>().join(", ")
+    }
+}
+
+impl Overrides {
+    /// Adds (or replaces) an override for `defenders`, after validating it.
+    pub fn set(
+        &mut self,
+        schema: &ConceptSchema,
+        defenders: &[usize],
+        concept: Concept,
+        opponent: Option<usize>,
+        value: serde_json::Value,
+        mode: OverrideMode,
+    ) -> Result<(), ServerMessage> {
+        nodes_of(schema, concept, opponent, &value)?;
+        for &d in defenders {
+            self.items
+                .retain(|o| !(o.defender == d && o.concept == concept && o.opponent == opponent));
+            self.items.push(OverrideItem {
+                defender: d,
+                concept,
+                opponent,
+                value: value.clone(),
+                mode,
+            });
+        }
+        Ok(())
+    }
+
+    /// Removes the overrides matching every given field.
+    pub fn clear(
+        &mut self,
+        defender: Option<usize>,
+        concept: Option<Concept>,
+        opponent: Option<usize>,
+    ) {
+        self.items.retain(|o| {
+            !(defender.is_none_or(|d| o.defender == d)
+                && concept.is_none_or(|c| o.concept == c)
+                && opponent.is_none_or(|j| o.opponent == Some(j)))
+        });
+    }
+
+    /// Drops the one-step overrides (after they were applied); whether any was dropped.
+    pub fn expire_once(&mut self) -> bool {
+        let before = self.items.len();
+        self.items.retain(|o| o.mode == OverrideMode::Hold);
+        self.items.len() != before
+    }
+
+    /// Whether nothing is forced.
+    pub fn is_empty(&self) -> bool {
+        self.items.is_empty() && self.oracle.is_empty()
+    }
+
+    /// The node mask and values for every defender of `env` now (the oracle reads `env`).
+    pub fn node_overrides(&self, schema: &ConceptSchema, env: &Env) -> NodeOverrides {
+        let nd = env.teams().defenders;
+        let j = schema.len();
+        let mut out = NodeOverrides::none(nd, j);
+        if j == 0 {
+            return out;
+        }
+        if !self.oracle.is_empty() {
+            let mask = schema.mask_of(&self.oracle);
+            let mut full = vec![0.0; env.concept_len()];
+            let mut nodes = vec![0.0; j];
+            for d in 0..nd {
+                env.write_concepts(d, &mut full);
+                schema.select(&full, &mut nodes);
+                for i in (0..j).filter(|&i| mask[i]) {
+                    out.mask[d * j + i] = 1.0;
+                    out.values[d * j + i] = nodes[i];
+                }
+            }
+        }
+        for o in self.items.iter().filter(|o| o.defender < nd) {
+            if let Ok(nodes) = nodes_of(schema, o.concept, o.opponent, &o.value) {
+                for (i, v) in nodes {
+                    out.mask[o.defender * j + i] = 1.0;
+                    out.values[o.defender * j + i] = v;
+                }
+            }
+        }
+        out
+    }
+
+    /// The intervention in words (for batch results).
+    pub fn describe(&self) -> String {
+        let mut parts: Vec<String> = self
+            .items
+            .iter()
+            .filter(|o| o.mode == OverrideMode::Hold)
+            .map(|o| match o.opponent {
+                Some(j) => format!(
+                    "defender {}: {} of opponent {j} = {}",
+                    o.defender, o.concept, o.value
+                ),
+                None => format!("defender {}: {} = {}", o.defender, o.concept, o.value),
+            })
+            .collect();
+        if !self.oracle.is_empty() {
+            parts.push(format!("oracle: {}", names(&self.oracle)));
+        }
+        if parts.is_empty() {
+            "none".into()
+        } else {
+            parts.join("; ")
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde_json::json;
+
+    #[test]
+    fn overrides_map_to_the_right_nodes() {
+        let s = ConceptSchema::hard(2);
+        assert_eq!(
+            nodes_of(&s, Concept::Strategy, None, &json!("right")).unwrap(),
+            vec![(4, 0.0), (5, 1.0), (6, 0.0)]
+        );
+        assert_eq!(
+            nodes_of(&s, Concept::Range, Some(1), &json!(true)).unwrap(),
+            vec![(2, 0.0), (3, 1.0)]
+        );
+        assert_eq!(
+            nodes_of(&s, Concept::Target, None, &json!(1)).unwrap(),
+            vec![(7, 0.0), (8, 1.0)]
+        );
+        assert_eq!(
+            nodes_of(&s, Concept::Orientation, Some(0), &json!(0.5)).unwrap(),
+            vec![(9, 0.5)]
+        );
+        assert_eq!(
+            nodes_of(&s, Concept::Position, Some(1), &json!(-0.25)).unwrap(),
+            vec![(12, -0.25)]
+        );
+    }
+
+    #[test]
+    fn bad_overrides_are_refused_with_a_code() {
+        let hard = ConceptSchema::hard(2);
+        let soft = ConceptSchema::soft(2);
+        let code = |r: Result<Nodes, ServerMessage>| match r {
+            Err(ServerMessage::Error { code, .. }) => code,
+            other => panic!("{other:?}"),
+        };
+        assert_eq!(
+            code(nodes_of(&soft, Concept::Orientation, Some(0), &json!(0.1))),
+            ErrorCode::Unsupported
+        );
+        assert_eq!(
+            code(nodes_of(
+                &ConceptSchema::new(2, &[]),
+                Concept::Strategy,
+                None,
+                &json!("left")
+            )),
+            ErrorCode::Unsupported
+        );
+        assert_eq!(
+            code(nodes_of(&hard, Concept::Range, Some(2), &json!(true))),
+            ErrorCode::OutOfRange
+        );
+        assert_eq!(
+            code(nodes_of(&hard, Concept::Range, None, &json!(true))),
+            ErrorCode::OutOfRange
+        );
+        assert_eq!(
+            code(nodes_of(&hard, Concept::Strategy, None, &json!("up"))),
+            ErrorCode::OutOfRange
+        );
+        assert_eq!(
+            code(nodes_of(&hard, Concept::Target, None, &json!(5))),
+            ErrorCode::OutOfRange
+        );
+        assert_eq!(
+            code(nodes_of(&hard, Concept::Position, Some(0), &json!(3.0))),
+            ErrorCode::OutOfRange
+        );
+        assert_eq!(
+            code(nodes_of(&hard, Concept::Strategy, Some(0), &json!("left"))),
+            ErrorCode::OutOfRange
+        );
+    }
+
+    #[test]
+    fn set_replaces_and_clear_matches() {
+        let s = ConceptSchema::hard(2);
+        let mut o = Overrides::default();
+        o.set(
+            &s,
+            &[0, 1],
+            Concept::Strategy,
+            None,
+            json!("left"),
+            OverrideMode::Hold,
+        )
+        .unwrap();
+        o.set(
+            &s,
+            &[0],
+            Concept::Strategy,
+            None,
+            json!("right"),
+            OverrideMode::Once,
+        )
+        .unwrap();
+        assert_eq!(o.items.len(), 2);
+        assert!(o.expire_once());
+        assert_eq!(o.items.len(), 1);
+        o.clear(Some(1), None, None);
+        assert!(o.items.is_empty());
+    }
+}

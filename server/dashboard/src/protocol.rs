@@ -1,0 +1,491 @@
+//! The dashboard's wire protocol, version 1: JSON text messages over one WebSocket per browser
+//! session, each an object with a `type`. This module is the only Rust definition of the protocol;
+//! `web/js/protocol.js` mirrors it, and `docs/protocol.md` shows every message.
+//!
+//! Client messages are parsed strictly (unknown types and unknown fields are errors); every error
+//! is answered with an [`ServerMessage::Error`] and the session goes on.
+
+use intervene_sim::stats::Proportion;
+use intervene_sim::{Concept, ConceptSchema, TagEvent};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+
+/// The version a client must speak.
+pub const PROTOCOL_VERSION: u32 = 1;
+
+/// What the browser sends.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
+pub enum ClientMessage {
+    /// Start a new episode (every field optional: the current choice is kept).
+    NewEpisode {
+        /// A model name from `hello.models`.
+        model: Option<String>,
+        /// `sim` or `real`.
+        profile: Option<String>,
+        /// `sampled`, `left`, `right` or `random`.
+        strategy: Option<String>,
+        /// The episode's seed (random when absent).
+        seed: Option<u64>,
+    },
+    /// Playback.
+    Control {
+        /// `play`, `pause` or `step` (one step, then paused).
+        action: ControlAction,
+        /// Steps per second while playing.
+        speed: Option<f64>,
+    },
+    /// Force a concept of one defender (or all) at the next step and after.
+    Override {
+        /// Defender index; absent or null for all defenders.
+        defender: Option<usize>,
+        /// The concept to force.
+        concept: Concept,
+        /// The opponent, for Range, Orientation and Position (0-based).
+        opponent: Option<usize>,
+        /// Strategy: "left" | "right" | "random"; Range: true (in range) | false;
+        /// Target: opponent index; Orientation: radians; Position: scaled distance in [-1, 1].
+        value: serde_json::Value,
+        /// `hold` (until cleared, the default) or `once` (the next step only).
+        mode: Option<OverrideMode>,
+    },
+    /// Remove overrides; absent fields match everything.
+    ClearOverride {
+        /// Defender index, or all.
+        defender: Option<usize>,
+        /// Concept, or all.
+        concept: Option<Concept>,
+        /// Opponent, or all.
+        opponent: Option<usize>,
+    },
+    /// Let the oracle set these concept groups to their true values at every step (empty: off).
+    Oracle {
+        /// The concepts.
+        concepts: Vec<Concept>,
+    },
+    /// Fork the episode here into twins: `main` keeps the overrides, `twin` runs without any.
+    Fork {},
+    /// Drop the twin.
+    Unfork {},
+    /// Show a recorded step of the current episode (pauses playback).
+    Seek {
+        /// Step number.
+        step: u32,
+    },
+    /// Run `episodes` episodes (the same seeds twice) with and without the current intervention.
+    Batch {
+        /// Number of episodes.
+        episodes: u64,
+        /// Seed of the episode seeds (random when absent).
+        seed: Option<u64>,
+    },
+}
+
+/// Playback commands.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ControlAction {
+    /// Run at the chosen speed.
+    Play,
+    /// Stop.
+    Pause,
+    /// One step, then pause.
+    Step,
+}
+
+/// How long an override lasts.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum OverrideMode {
+    /// Until cleared.
+    #[default]
+    Hold,
+    /// For the next step only.
+    Once,
+}
+
+/// Which of the two twins a frame belongs to.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Pane {
+    /// The episode (with the operator's overrides).
+    Main,
+    /// The forked twin without overrides.
+    Twin,
+}
+
+/// What the server sends.
+#[derive(Clone, Debug, Serialize)]
+#[serde(tag = "type", rename_all = "snake_case")]
+pub enum ServerMessage {
+    /// First message of a session.
+    Hello(Hello),
+    /// A new episode began.
+    Episode(EpisodeInfo),
+    /// One step of one pane.
+    Frame(Box<Frame>),
+    /// The overrides and oracle groups now in force.
+    Overrides(OverrideState),
+    /// The episode was forked.
+    Forked {
+        /// Step at which the twins split.
+        step: u32,
+    },
+    /// The twin was dropped.
+    Unforked {},
+    /// A batch comparison is running.
+    BatchProgress {
+        /// Episodes done (both arms).
+        done: u64,
+        /// Episodes in all.
+        total: u64,
+    },
+    /// A batch comparison finished.
+    BatchResult(BatchResult),
+    /// A request was refused; the session goes on.
+    Error {
+        /// Machine-readable kind.
+        code: ErrorCode,
+        /// What was wrong.
+        message: String,
+    },
+}
+
+/// Kinds of errors.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ErrorCode {
+    /// Not JSON, or not an object with a known `type` and the right fields.
+    BadMessage,
+    /// An index or value outside its range.
+    OutOfRange,
+    /// The message exceeds the size limit.
+    TooLarge,
+    /// Too many messages per second.
+    RateLimited,
+    /// The request does not apply (a concept the model lacks, a fork while forked...).
+    Unsupported,
+    /// A batch is already running.
+    Busy,
+}
+
+/// The session's opening message.
+#[derive(Clone, Debug, Serialize)]
+pub struct Hello {
+    /// [`PROTOCOL_VERSION`].
+    pub protocol: u32,
+    /// Server name and version.
+    pub server: String,
+    /// This session's id.
+    pub session: String,
+    /// Models that can be played.
+    pub models: Vec<ModelInfo>,
+    /// Game profiles.
+    pub profiles: Vec<String>,
+    /// Attacker strategy choices.
+    pub strategies: Vec<String>,
+    /// Action names, in index order.
+    pub actions: Vec<String>,
+    /// Limits the server enforces.
+    pub limits: Limits,
+}
+
+/// One playable model.
+#[derive(Clone, Debug, Serialize)]
+pub struct ModelInfo {
+    /// Name to ask for.
+    pub name: String,
+    /// `hard`, `soft`, `base` or `custom`.
+    pub variant: String,
+    /// Team sizes it plays.
+    pub teams: String,
+    /// Its concept layout.
+    pub schema: ConceptSchema,
+    /// Whether the weights are trained (false: freshly initialised, as a stand-in).
+    pub trained: bool,
+}
+
+/// Limits on what a session may ask.
+#[derive(Clone, Debug, Serialize)]
+pub struct Limits {
+    /// Largest accepted message, bytes.
+    pub max_message_bytes: usize,
+    /// Messages per second allowed (burst of twice this).
+    pub max_messages_per_second: f64,
+    /// Largest batch comparison, episodes.
+    pub max_batch_episodes: u64,
+    /// Fastest playback, steps per second.
+    pub max_speed: f64,
+}
+
+/// A new episode.
+#[derive(Clone, Debug, Serialize)]
+pub struct EpisodeInfo {
+    /// Episode number within the session.
+    pub episode: u64,
+    /// Model name.
+    pub model: String,
+    /// Team sizes.
+    pub teams: String,
+    /// Game profile.
+    pub profile: String,
+    /// How the strategy was chosen.
+    pub strategy_choice: String,
+    /// The attackers' strategy this episode.
+    pub strategy: String,
+    /// The episode's seed.
+    pub seed: u64,
+    /// The model's concept layout.
+    pub schema: ConceptSchema,
+    /// Geometry to draw.
+    pub arena: ArenaInfo,
+}
+
+/// Arena geometry.
+#[derive(Clone, Debug, Serialize)]
+pub struct ArenaInfo {
+    /// `[x_min, x_max]`.
+    pub x_bounds: [f32; 2],
+    /// `[y_min, y_max]`.
+    pub y_bounds: [f32; 2],
+    /// Fort centre.
+    pub fort_center: [f32; 2],
+    /// Fort radius.
+    pub fort_radius: f32,
+    /// Agent radius.
+    pub agent_radius: f32,
+    /// Tag reach.
+    pub tag_range: f32,
+    /// Tag half angle, radians.
+    pub tag_half_angle: f32,
+    /// Episode step limit.
+    pub max_steps: u32,
+}
+
+/// One step of one pane: the state, and what the policy makes of it (its action is executed by
+/// the next step).
+#[derive(Clone, Debug, Serialize)]
+pub struct Frame {
+    /// Which twin.
+    pub pane: Pane,
+    /// Episode number within the session.
+    pub episode: u64,
+    /// Step number (0 is the spawn).
+    pub step: u32,
+    /// False for a recorded step shown by `seek`.
+    pub live: bool,
+    /// Whether playback is running.
+    pub playing: bool,
+    /// Every agent, defenders first.
+    pub agents: Vec<AgentView>,
+    /// Per defender: the policy's view of this state.
+    pub defenders: Vec<DefenderView>,
+    /// Mean error of the applied concepts against the oracle this step, per concept
+    /// (1 - accuracy, or squared error).
+    pub concept_errors: BTreeMap<Concept, f64>,
+    /// Each defender's reward for the step that led here.
+    pub rewards: Vec<f32>,
+    /// Set on the episode's last step.
+    pub outcome: Option<OutcomeView>,
+    /// Comparison with the other twin, when forked.
+    pub twin: Option<TwinView>,
+}
+
+/// One agent.
+#[derive(Clone, Debug, Serialize)]
+pub struct AgentView {
+    /// `defender` or `attacker`.
+    pub team: &'static str,
+    /// Index within its team.
+    pub index: usize,
+    /// Centre.
+    pub pos: [f32; 2],
+    /// Heading, radians.
+    pub heading: f32,
+    /// Velocity.
+    pub vel: [f32; 2],
+    /// In play.
+    pub alive: bool,
+    /// Tagged and driving off (`real`).
+    pub obstacle: bool,
+    /// The action executed in the step that led here.
+    pub action: String,
+    /// What its tag did in that step.
+    pub tag: TagEvent,
+}
+
+/// One defender's policy output on this state.
+#[derive(Clone, Debug, Serialize)]
+pub struct DefenderView {
+    /// Defender index.
+    pub index: usize,
+    /// Action probabilities, in `hello.actions` order.
+    pub probs: Vec<f32>,
+    /// The action chosen (executed by the next step).
+    pub action: String,
+    /// Value estimate (normalised units).
+    pub value: f32,
+    /// Predicted concept nodes (the schema's layout).
+    pub predicted: Vec<f32>,
+    /// Concept nodes as applied to the heads.
+    pub applied: Vec<f32>,
+    /// The oracle's true concept nodes.
+    pub oracle: Vec<f32>,
+    /// Which nodes an override or the oracle forced.
+    pub overridden: Vec<bool>,
+}
+
+/// How an episode ended.
+#[derive(Clone, Debug, Serialize)]
+pub struct OutcomeView {
+    /// `fort_reached`, `all_tagged` or `time_limit`.
+    pub outcome: String,
+    /// Whether the defenders won.
+    pub defenders_win: bool,
+}
+
+/// How the twins compare at this step.
+#[derive(Clone, Debug, Serialize)]
+pub struct TwinView {
+    /// Step at which the fork was made.
+    pub forked_at: u32,
+    /// First step at which the twins' states differ, once they do.
+    pub diverged_at: Option<u32>,
+    /// Per defender: total variation distance between the twins' action distributions.
+    pub action_tv: Vec<f32>,
+}
+
+/// The overrides in force.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct OverrideState {
+    /// Operator overrides.
+    pub overrides: Vec<OverrideItem>,
+    /// Concepts the oracle sets.
+    pub oracle: Vec<Concept>,
+}
+
+/// One operator override.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct OverrideItem {
+    /// Defender index.
+    pub defender: usize,
+    /// Concept.
+    pub concept: Concept,
+    /// Opponent, for per-opponent concepts.
+    pub opponent: Option<usize>,
+    /// The forced value, as sent.
+    pub value: serde_json::Value,
+    /// Hold or once.
+    pub mode: OverrideMode,
+}
+
+/// A batch comparison's outcome.
+#[derive(Clone, Debug, Serialize)]
+pub struct BatchResult {
+    /// Episodes per arm.
+    pub episodes: u64,
+    /// Seed of the episode seeds (the same for both arms).
+    pub seed: u64,
+    /// The intervention compared, in words.
+    pub intervention: String,
+    /// Defender win rate with the intervention.
+    pub intervened: Proportion,
+    /// Defender win rate without it.
+    pub predicted: Proportion,
+    /// Fisher's exact test, two-sided.
+    pub fisher_p: f64,
+}
+
+/// Parses one client message; the error is ready to send.
+pub fn parse_client(text: &str, max_bytes: usize) -> Result<ClientMessage, ServerMessage> {
+    if text.len() > max_bytes {
+        return Err(error(
+            ErrorCode::TooLarge,
+            format!(
+                "message of {} bytes exceeds the limit of {max_bytes}",
+                text.len()
+            ),
+        ));
+    }
+    serde_json::from_str(text).map_err(|e| error(ErrorCode::BadMessage, e.to_string()))
+}
+
+/// An error message.
+pub fn error(code: ErrorCode, message: impl Into<String>) -> ServerMessage {
+    ServerMessage::Error {
+        code,
+        message: message.into(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parses_every_client_message() {
+        let ok = [
+            r#"{"type":"new_episode","model":"hard-2v2","profile":"real","strategy":"left","seed":3}"#,
+            r#"{"type":"new_episode"}"#,
+            r#"{"type":"control","action":"play","speed":10}"#,
+            r#"{"type":"override","defender":0,"concept":"strategy","value":"left"}"#,
+            r#"{"type":"override","defender":null,"concept":"range","opponent":1,"value":true,"mode":"once"}"#,
+            r#"{"type":"clear_override"}"#,
+            r#"{"type":"oracle","concepts":["range","target"]}"#,
+            r#"{"type":"fork"}"#,
+            r#"{"type":"unfork"}"#,
+            r#"{"type":"seek","step":4}"#,
+            r#"{"type":"batch","episodes":20}"#,
+        ];
+        for m in ok {
+            parse_client(m, 4096).unwrap_or_else(|e| panic!("{m}: {e:?}"));
+        }
+    }
+
+    #[test]
+    fn refuses_malformed_messages_with_a_reason() {
+        for (m, code) in [
+            ("not json", ErrorCode::BadMessage),
+            (r#"{"kind":"fork"}"#, ErrorCode::BadMessage),
+            (r#"{"type":"explode"}"#, ErrorCode::BadMessage),
+            (r#"{"type":"seek","step":-1}"#, ErrorCode::BadMessage),
+            (
+                r#"{"type":"seek","step":1,"extra":2}"#,
+                ErrorCode::BadMessage,
+            ),
+            (
+                r#"{"type":"override","concept":"mood","value":1}"#,
+                ErrorCode::BadMessage,
+            ),
+            (
+                r#"{"type":"control","action":"rewind"}"#,
+                ErrorCode::BadMessage,
+            ),
+        ] {
+            match parse_client(m, 4096) {
+                Err(ServerMessage::Error { code: c, message }) => {
+                    assert_eq!(c, code, "{m}");
+                    assert!(!message.is_empty());
+                }
+                other => panic!("{m}: {other:?}"),
+            }
+        }
+        let big = format!(r#"{{"type":"fork","pad":"{}"}}"#, "x".repeat(5000));
+        assert!(matches!(
+            parse_client(&big, 4096),
+            Err(ServerMessage::Error {
+                code: ErrorCode::TooLarge,
+                ..
+            })
+        ));
+    }
+
+    #[test]
+    fn server_messages_carry_their_type() {
+        let m = serde_json::to_value(error(ErrorCode::OutOfRange, "defender 9")).unwrap();
+        assert_eq!(m["type"], "error");
+        assert_eq!(m["code"], "out_of_range");
+        let f = serde_json::to_value(ServerMessage::Forked { step: 3 }).unwrap();
+        assert_eq!(f, serde_json::json!({"type": "forked", "step": 3}));
+    }
+}

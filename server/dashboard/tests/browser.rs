@@ -1,0 +1,46 @@
+//! The dashboard in a real browser: headless Chromium (Debian's package) driven by Playwright
+//! (`tests/browser/e2e.mjs`, playwright-core from `tests/browser/package-lock.json`), against a
+//! server on an ephemeral port. `.ci/run` installs Chromium and the npm package first.
+//! The screenshot is written to `target/e2e/dashboard.png`.
+
+use intervene_dashboard::{start, ServerConfig};
+use std::path::PathBuf;
+use std::process::Command;
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_page_loads_renders_frames_applies_a_click_override_and_forks() {
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let browser_dir = root.join("tests/browser");
+    assert!(
+        browser_dir.join("node_modules/playwright-core").exists(),
+        "playwright-core is not installed: run `npm ci` in tests/browser (as .ci/run does)"
+    );
+    let mut cfg = ServerConfig::new();
+    cfg.addr = "127.0.0.1:0".parse().unwrap();
+    let server = start(cfg).await.unwrap();
+    let shot = root.join("target/e2e/dashboard.png");
+    std::fs::create_dir_all(shot.parent().unwrap()).unwrap();
+    let url = format!("http://{}", server.addr);
+    let out = tokio::task::spawn_blocking(move || {
+        Command::new("node")
+            .arg("e2e.mjs")
+            .current_dir(&browser_dir)
+            .env("INTERVENE_URL", url)
+            .env("SCREENSHOT", &shot)
+            .output()
+            .expect("node runs")
+    })
+    .await
+    .unwrap();
+    server.shutdown().await;
+    let log = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(out.status.success(), "browser test failed:\n{log}");
+    assert!(
+        root.join("target/e2e/dashboard.png").exists(),
+        "screenshot written"
+    );
+}

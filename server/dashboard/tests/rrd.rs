@@ -1,0 +1,137 @@
+//! The `.rrd` written by `--rerun-save` opens with the official Rerun tooling (`rerun rrd verify`,
+//! `rerun rrd print`, from the `rerun-sdk==0.36.3` wheel that `.ci/run` installs) and lists the
+//! expected entities; so does the per-episode export.
+
+use intervene_dashboard::client::Client;
+use intervene_dashboard::rerun_log::RerunTarget;
+use intervene_dashboard::{start, ServerConfig};
+use serde_json::json;
+use std::path::Path;
+use std::process::Command;
+use std::time::Duration;
+
+const T: Duration = Duration::from_secs(20);
+
+fn rerun(args: &[&str]) -> std::process::Output {
+    let scratch = std::env::temp_dir().join("intervene-rerun-home");
+    Command::new("rerun")
+        .args(args)
+        .env("RERUN_ANALYTICS", "off")
+        .env("XDG_CONFIG_HOME", &scratch)
+        .env("XDG_DATA_HOME", &scratch)
+        .env("XDG_CACHE_HOME", &scratch)
+        .output()
+        .expect("the `rerun` command (pip install rerun-sdk==0.36.3) runs")
+}
+
+fn verify_and_list(path: &Path) -> String {
+    let v = rerun(&["rrd", "verify", path.to_str().unwrap()]);
+    assert!(
+        v.status.success(),
+        "rrd verify: {}{}",
+        String::from_utf8_lossy(&v.stdout),
+        String::from_utf8_lossy(&v.stderr)
+    );
+    let p = rerun(&["rrd", "print", path.to_str().unwrap()]);
+    assert!(
+        p.status.success(),
+        "rrd print: {}",
+        String::from_utf8_lossy(&p.stderr)
+    );
+    String::from_utf8_lossy(&p.stdout).into_owned() + &String::from_utf8_lossy(&p.stderr)
+}
+
+#[tokio::test]
+async fn rerun_save_writes_a_valid_recording_with_the_expected_entities() {
+    let dir = std::env::temp_dir().join(format!("intervene-rrd-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let live = dir.join("live.rrd");
+    let mut cfg = ServerConfig::new();
+    cfg.addr = "127.0.0.1:0".parse().unwrap();
+    cfg.rerun = Some(RerunTarget::Save(live.clone()));
+    let s = start(cfg).await.unwrap();
+    let mut c = Client::connect(&format!("ws://{}/ws", s.addr))
+        .await
+        .unwrap();
+    let hello = c.recv_type("hello", T).await.unwrap();
+    let hard = hello["models"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|m| m["variant"] == "hard")
+        .unwrap()["name"]
+        .clone();
+    c.send(&json!({"type": "new_episode", "model": hard, "seed": 1}))
+        .await
+        .unwrap();
+    c.recv_type("episode", T).await.unwrap();
+    c.send(&json!({"type": "override", "defender": 0, "concept": "strategy", "value": "right"}))
+        .await
+        .unwrap();
+    c.recv_type("overrides", T).await.unwrap();
+    for _ in 0..5 {
+        c.send(&json!({"type": "control", "action": "step"}))
+            .await
+            .unwrap();
+        c.recv_until(T, |m| {
+            m["type"] == "frame" && m["step"].as_u64().unwrap_or(0) > 0
+        })
+        .await
+        .unwrap();
+    }
+    // The per-episode export, fetched while the session is open.
+    let id = hello["session"].as_str().unwrap().to_string();
+    let export = dir.join("export.rrd");
+    let bytes = reqwest_like_get(s.addr, &format!("/api/sessions/{id}/export.rrd")).await;
+    std::fs::write(&export, bytes).unwrap();
+    c.close().await;
+    s.shutdown().await;
+
+    let listing = verify_and_list(&live);
+    for entity in [
+        "arena/defenders",
+        "arena/attackers",
+        "arena/headings",
+        "arena/fort",
+        "concepts/defender_1/attackers_go_right/predicted",
+        "concepts/defender_1/attackers_go_right/applied",
+        "concepts/defender_1/attackers_go_right/true",
+        "actions/defender_1/tag",
+        "events",
+    ] {
+        assert!(
+            listing.contains(entity),
+            "{entity} in the live recording:\n{}",
+            &listing[..listing.len().min(3000)]
+        );
+    }
+    let listing = verify_and_list(&export);
+    assert!(
+        listing.contains("episode/arena/defenders")
+            && listing.contains("episode/concepts/defender_2"),
+        "{}",
+        &listing[..listing.len().min(2000)]
+    );
+}
+
+async fn reqwest_like_get(addr: std::net::SocketAddr, path: &str) -> Vec<u8> {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let mut stream = tokio::net::TcpStream::connect(addr).await.unwrap();
+    stream
+        .write_all(
+            format!("GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n").as_bytes(),
+        )
+        .await
+        .unwrap();
+    let mut buf = Vec::new();
+    stream.read_to_end(&mut buf).await.unwrap();
+    let split = buf.windows(4).position(|w| w == b"\r\n\r\n").unwrap();
+    let head = String::from_utf8_lossy(&buf[..split]).to_lowercase();
+    assert!(head.starts_with("http/1.1 200"), "{head}");
+    let body = &buf[split + 4..];
+    assert!(
+        !head.contains("transfer-encoding: chunked"),
+        "the export has a length"
+    );
+    body.to_vec()
+}
