@@ -21,8 +21,8 @@ pub struct Model {
     pub trained: bool,
 }
 
-/// Every model folder in `dir` (sorted by name); untrained hard, soft and base 2v2 models are
-/// added for any variant missing there.
+/// Every model folder in `dir`; untrained hard, soft and base 2v2 models are added for any variant
+/// missing there. Sorted so that the first is the model a new session opens on.
 pub fn load_models(dir: &Path, device: &Device) -> Result<Vec<Model>> {
     let mut models = Vec::new();
     if dir.exists() {
@@ -70,5 +70,18 @@ pub fn load_models(dir: &Path, device: &Device) -> Result<Vec<Model>> {
             });
         }
     }
+    // The first model is the one a session opens on: trained before untrained, then hard, soft,
+    // base, custom (the richest concept layer first), then by name.
+    let rank = |m: &Model| {
+        (
+            !m.trained,
+            ["hard", "soft", "base"]
+                .iter()
+                .position(|v| *v == m.policy.config.variant)
+                .unwrap_or(3),
+            m.name.clone(),
+        )
+    };
+    models.sort_by_key(rank);
     Ok(models)
 }

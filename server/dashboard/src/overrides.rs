@@ -210,7 +210,8 @@ impl Overrides {
         out
     }
 
-    /// The intervention in words (for batch results).
+    /// The intervention in words (for batch results), counting defenders and opponents from 1
+    /// as the schema's labels do.
     pub fn describe(&self) -> String {
         let mut parts: Vec<String> = self
             .items

@@ -335,7 +335,13 @@ impl Session {
                 }
                 match action {
                     ControlAction::Play => {
-                        self.playing = !self.finished();
+                        if self.finished() {
+                            return Reply::one(error(
+                                ErrorCode::Unsupported,
+                                "the episode has ended: start a new one to play",
+                            ));
+                        }
+                        self.playing = true;
                         Reply::default()
                     }
                     ControlAction::Pause => {
@@ -508,6 +514,10 @@ impl Session {
             }
             None => false,
         };
+        // Playback stops with the last step, so that its frames already say so.
+        if self.finished() {
+            self.playing = false;
+        }
         if main_moved {
             let f = self.frame(Pane::Main, true);
             self.history.push(f.clone());
@@ -518,9 +528,6 @@ impl Session {
         }
         if (main_moved || twin_moved) && self.overrides.expire_once() {
             out.push(self.override_state());
-        }
-        if self.finished() {
-            self.playing = false;
         }
         out
     }

@@ -1,7 +1,8 @@
 //! The dashboard in a real browser: headless Chromium (Debian's package) driven by Playwright
 //! (`tests/browser/e2e.mjs`, playwright-core from `tests/browser/package-lock.json`), against a
 //! server on an ephemeral port. `.ci/run` installs Chromium and the npm package first.
-//! The screenshot is written to `target/e2e/dashboard.png`.
+//! The screenshot is written to `target/e2e/dashboard.png`. The JavaScript mirror of the protocol
+//! is checked against `protocol.rs` here too.
 
 use intervene_dashboard::{start, ServerConfig};
 use std::path::PathBuf;
@@ -42,5 +43,22 @@ async fn the_page_loads_renders_frames_applies_a_click_override_and_forks() {
     assert!(
         root.join("target/e2e/dashboard.png").exists(),
         "screenshot written"
+    );
+}
+
+#[test]
+fn the_javascript_protocol_mirror_matches_protocol_rs() {
+    // `web/js/protocol.js` against `server/dashboard/src/protocol.rs` (node's own test runner).
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tests/browser");
+    let out = Command::new("node")
+        .args(["--test", "protocol.test.mjs"])
+        .current_dir(&dir)
+        .output()
+        .expect("node runs");
+    assert!(
+        out.status.success(),
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
     );
 }

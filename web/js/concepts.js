@@ -1,0 +1,334 @@
+// One card per defender: the action distribution, and for every concept group of the schema the
+// predicted, oracle and applied values, with controls to force them.
+
+import { h, fmt, setText } from './dom.js';
+import { CONTINUOUS_RANGE, discreteNodeValue, discreteValueNode, nodeKey } from './protocol.js';
+
+const CONCEPT_TITLE = { range: 'Range', strategy: 'Strategy', target: 'Target', orientation: 'Orientation', position: 'Position' };
+
+/** Short label of node k of a discrete group (the schema's full label goes into the tooltip). */
+function shortLabel(group, k, full) {
+  switch (group.concept) {
+    case 'strategy':
+      return String(discreteNodeValue(group, k));
+    case 'range':
+      return k === 1 ? 'in range' : 'out of range';
+    case 'target':
+      return `A${k + 1}`;
+    default:
+      return full;
+  }
+}
+
+function pct(v) {
+  return `${Math.max(0, Math.min(1, v)) * 100}%`;
+}
+
+/** A bar that grows from the centre of its track towards -1 (left) or +1 (right). */
+function setCentred(el, frac) {
+  const f = Math.max(-1, Math.min(1, frac));
+  if (f >= 0) {
+    el.style.left = '50%';
+    el.style.width = `${f * 50}%`;
+  } else {
+    el.style.left = `${50 + f * 50}%`;
+    el.style.width = `${-f * 50}%`;
+  }
+}
+
+export class DefenderCard {
+  /**
+   * @param {number} d defender index
+   * @param {object} schema the episode's concept schema
+   * @param {string[]} actions action names (hello.actions)
+   * @param {object} cb callbacks: override(d, concept, opponent, value), clear(d, concept, opponent), clearDefender(d)
+   */
+  constructor(d, schema, actions, cb) {
+    this.d = d;
+    this.schema = schema;
+    this.actions = actions;
+    this.cb = cb;
+    this.rows = []; // discrete node rows: { group, k, el, bars, applied, badge }
+    this.sliders = []; // continuous: { group, el, input, bars, applied, badge, valueEl }
+    this.clearButtons = new Map(); // "concept:opponent" -> button
+    this.held = [];
+    this.oracle = [];
+    this.el = this.build();
+  }
+
+  build() {
+    const d = this.d;
+    this.actionEl = h('span', { class: 'chosen', dataset: { testid: `action-${d}` } }, '–');
+    this.valueEl = h('span', { class: 'value', title: 'Value estimate' }, 'V –');
+    this.rewardEl = h('span', { class: 'reward', title: 'Reward of the last step' }, 'r –');
+    this.tvEl = h('span', { class: 'tv hidden', title: 'Total variation distance between the twins’ action distributions' }, '');
+    const clearAll = h(
+      'button',
+      { class: 'small ghost', title: `Clear every override of defender ${d + 1}`, dataset: { testid: `clear-defender-${d}` }, onclick: () => this.cb.clearDefender(d) },
+      'clear',
+    );
+    const header = h(
+      'header',
+      { class: 'card-head' },
+      h('span', { class: 'dot' }),
+      h('strong', {}, `Defender ${d + 1}`),
+      this.actionEl,
+      this.valueEl,
+      this.rewardEl,
+      this.tvEl,
+      h('span', { class: 'spacer' }),
+      clearAll,
+    );
+    this.clearDefenderBtn = clearAll;
+
+    // Action distribution.
+    this.actionRows = this.actions.map((name, i) => {
+      const fill = h('div', { class: 'fill' });
+      const ghost = h('div', { class: 'ghost-fill hidden' });
+      const pctEl = h('span', { class: 'num' }, '–');
+      const row = h(
+        'div',
+        { class: 'act-row', dataset: { testid: `prob-${d}-${name}` } },
+        h('span', { class: 'act-name' }, name.replace('_', ' ')),
+        h('div', { class: 'bar act-bar' }, fill, ghost),
+        pctEl,
+      );
+      return { row, fill, ghost, pctEl, i };
+    });
+    const actionsBox = h('div', { class: 'actions-box' }, this.actionRows.map((r) => r.row));
+
+    const body = [header, actionsBox];
+    if (this.schema && this.schema.concepts.length > 0) {
+      body.push(this.buildConcepts());
+    } else {
+      body.push(h('p', { class: 'muted small-text' }, 'Base model: no concept layer.'));
+    }
+    return h('section', { class: 'card', id: `defender-${d}`, dataset: { testid: `defender-card-${d}` } }, ...body);
+  }
+
+  buildConcepts() {
+    const d = this.d;
+    const schema = this.schema;
+    const box = h('div', { class: 'concepts' });
+    for (const concept of schema.concepts) {
+      const groups = schema.groups.filter((g) => g.concept === concept);
+      const conceptClear = h(
+        'button',
+        { class: 'small ghost clear-concept', title: `Clear the ${concept} overrides of defender ${d + 1}`, dataset: { testid: `clear-${concept}-${d}` }, onclick: () => this.cb.clear(d, concept, undefined) },
+        '× clear',
+      );
+      this.clearButtons.set(`${concept}:`, conceptClear);
+      const block = h(
+        'div',
+        { class: 'concept', dataset: { concept } },
+        h('div', { class: 'concept-head' }, h('span', {}, CONCEPT_TITLE[concept] || concept), h('span', { class: 'spacer' }), conceptClear),
+      );
+      for (const g of groups) block.append(g.kind === 'discrete' ? this.buildDiscrete(g, groups.length > 1) : this.buildContinuous(g));
+      box.append(block);
+    }
+    return box;
+  }
+
+  buildDiscrete(g, showLabel) {
+    const d = this.d;
+    const wrap = h('div', { class: 'group' });
+    if (showLabel) wrap.append(h('div', { class: 'group-label' }, g.label.replace(/^[A-Za-z]+: /, '')));
+    for (let k = 0; k < g.len; k++) {
+      const full = this.schema.node_labels[g.offset + k];
+      const key = nodeKey(g, k);
+      const id = g.opponent === null || g.opponent === undefined ? `${g.concept}-${d}-${key}` : `${g.concept}-${d}-${g.opponent}-${key}`;
+      const bars = {
+        predicted: h('div', { class: 'fill' }),
+        oracle: h('div', { class: 'fill' }),
+        applied: h('div', { class: 'fill' }),
+      };
+      const applied = h('span', { class: 'num applied', dataset: { testid: `applied-${id}`, forced: 'false', value: '' } }, '–');
+      const badge = h('span', { class: 'badge hidden' }, 'forced');
+      const el = h(
+        'button',
+        {
+          class: 'node-row',
+          title: `${full}: click to force`,
+          dataset: { testid: `override-${id}`, concept: g.concept, node: String(g.offset + k) },
+          onclick: () => this.clickDiscrete(g, k),
+        },
+        h('span', { class: 'node-label' }, shortLabel(g, k, full)),
+        h(
+          'span',
+          { class: 'bars' },
+          h('span', { class: 'bar b-pred', title: 'predicted' }, bars.predicted),
+          h('span', { class: 'bar b-oracle', title: 'oracle (true)' }, bars.oracle),
+          h('span', { class: 'bar b-applied', title: 'applied' }, bars.applied),
+        ),
+        applied,
+        badge,
+      );
+      this.rows.push({ group: g, k, el, bars, applied, badge });
+      wrap.append(el);
+    }
+    return wrap;
+  }
+
+  buildContinuous(g) {
+    const d = this.d;
+    // Slider ends on whole hundredths (-3.14 … 3.14 for radians), so that its values stay round.
+    const [lo, hi] = (CONTINUOUS_RANGE[g.concept] || [-1, 1]).map((x, i) => (i === 0 ? Math.ceil(x * 100) : Math.floor(x * 100)) / 100);
+    const id = `${g.concept}-${d}-${g.opponent}`;
+    const bars = {
+      predicted: h('div', { class: 'cfill' }),
+      oracle: h('div', { class: 'cfill' }),
+      applied: h('div', { class: 'cfill' }),
+    };
+    const applied = h('span', { class: 'num applied', dataset: { testid: `applied-${id}`, forced: 'false', value: '' } }, '–');
+    const badge = h('span', { class: 'badge hidden' }, 'forced');
+    const valueEl = h('span', { class: 'num slider-value' }, '');
+    const input = h('input', {
+      type: 'range',
+      class: 'cslider',
+      min: String(lo),
+      max: String(hi),
+      step: '0.01',
+      value: '0',
+      title: `Force ${g.label} (${lo.toFixed(2)} … ${hi.toFixed(2)})`,
+      dataset: { testid: `override-${id}` },
+    });
+    const entry = { group: g, input, bars, applied, badge, valueEl, dragging: false, el: null };
+    input.addEventListener('pointerdown', () => (entry.dragging = true));
+    input.addEventListener('pointerup', () => (entry.dragging = false));
+    input.addEventListener('input', () => setText(valueEl, Number(input.value).toFixed(2)));
+    input.addEventListener('change', () => {
+      entry.dragging = false;
+      this.cb.override(d, g.concept, g.opponent, Number(input.value));
+    });
+    const clearBtn = h(
+      'button',
+      { class: 'small ghost', title: `Clear this override`, dataset: { testid: `clear-${id}` }, onclick: () => this.cb.clear(d, g.concept, g.opponent) },
+      '×',
+    );
+    this.clearButtons.set(`${g.concept}:${g.opponent}`, clearBtn);
+    const el = h(
+      'div',
+      { class: 'crow', dataset: { concept: g.concept, node: String(g.offset) }, title: this.schema.node_labels[g.offset] },
+      h('span', { class: 'node-label' }, `A${g.opponent + 1}`),
+      h(
+        'span',
+        { class: 'cbars' },
+        h('span', { class: 'ctrack c-pred', title: 'predicted' }, bars.predicted),
+        h('span', { class: 'ctrack c-oracle', title: 'oracle (true)' }, bars.oracle),
+        h('span', { class: 'ctrack c-applied', title: 'applied' }, bars.applied),
+      ),
+      applied,
+      badge,
+      h('span', { class: 'slider-line' }, input, valueEl, clearBtn),
+    );
+    entry.el = el;
+    this.sliders.push(entry);
+    return el;
+  }
+
+  /** A click on a discrete node: force it, or, when that very value is already held, release it. */
+  clickDiscrete(g, k) {
+    const value = discreteNodeValue(g, k);
+    const held = this.heldFor(g);
+    const opponent = g.concept === 'range' ? g.opponent : undefined;
+    if (held && held.value === value) this.cb.clear(this.d, g.concept, opponent);
+    else this.cb.override(this.d, g.concept, opponent, value);
+  }
+
+  heldFor(g) {
+    return this.held.find((o) => o.concept === g.concept && (g.opponent === null || g.opponent === undefined || o.opponent === g.opponent));
+  }
+
+  /** The overrides in force for this defender, and the oracle's concepts. */
+  setOverrides(items, oracle) {
+    this.held = items;
+    this.oracle = oracle;
+    for (const r of this.rows) {
+      const held = this.heldFor(r.group);
+      const on = !!held && discreteValueNode(r.group.concept, held.value) === r.k;
+      r.el.classList.toggle('held', on);
+      r.el.classList.toggle('once', on && held.mode === 'once');
+    }
+    for (const s of this.sliders) {
+      const held = this.heldFor(s.group);
+      s.el.classList.toggle('held', !!held);
+      if (held && typeof held.value === 'number' && !s.dragging && document.activeElement !== s.input) {
+        s.input.value = String(held.value);
+        setText(s.valueEl, held.value.toFixed(2));
+      }
+    }
+    for (const [key, btn] of this.clearButtons) {
+      const [concept, opp] = key.split(':');
+      const any = items.some((o) => o.concept === concept && (opp === '' || String(o.opponent) === opp));
+      btn.classList.toggle('hidden', !any);
+    }
+    this.clearDefenderBtn.classList.toggle('hidden', items.length === 0);
+  }
+
+  /**
+   * Shows one frame's view of this defender.
+   * @param {object} v frame.defenders[d] of the main pane
+   * @param {object|null} twin the same defender in the twin pane's latest frame
+   * @param {number|null} tv total variation to the twin
+   * @param {number|undefined} reward the defender's reward for the last step
+   * @param {boolean} alive whether the defender is still in play
+   */
+  update(v, twin, tv, reward, alive) {
+    setText(this.actionEl, v.action ? v.action.replace('_', ' ') : '–');
+    setText(this.valueEl, `V ${fmt(v.value, 2)}`);
+    setText(this.rewardEl, `r ${fmt(reward, 3)}`);
+    this.el.classList.toggle('tagged', alive === false);
+    if (tv === null || tv === undefined) this.tvEl.classList.add('hidden');
+    else {
+      this.tvEl.classList.remove('hidden');
+      setText(this.tvEl, `TV ${fmt(tv, 2)}`);
+    }
+    for (const r of this.actionRows) {
+      const p = v.probs[r.i] ?? 0;
+      r.fill.style.width = pct(p);
+      setText(r.pctEl, `${(p * 100).toFixed(0)}%`);
+      r.row.classList.toggle('chosen', this.actions[r.i] === v.action);
+      if (twin) {
+        r.ghost.classList.remove('hidden');
+        r.ghost.style.width = pct(twin.probs[r.i] ?? 0);
+      } else r.ghost.classList.add('hidden');
+    }
+    for (const r of this.rows) {
+      const n = r.group.offset + r.k;
+      const a = v.applied[n];
+      r.bars.predicted.style.width = pct(v.predicted[n] ?? 0);
+      r.bars.oracle.style.width = pct(v.oracle[n] ?? 0);
+      r.bars.applied.style.width = pct(a ?? 0);
+      setText(r.applied, fmt(a, 2));
+      r.applied.dataset.value = String(a);
+      const forced = !!v.overridden[n];
+      r.applied.dataset.forced = String(forced);
+      r.el.classList.toggle('forced', forced);
+      // Badge on the forced option (the one set to 1), so the group reads at a glance.
+      const showBadge = forced && a >= 0.5;
+      r.badge.classList.toggle('hidden', !showBadge);
+      setText(r.badge, this.oracle.includes(r.group.concept) && !this.heldFor(r.group) ? 'oracle' : 'forced');
+    }
+    for (const s of this.sliders) {
+      const n = s.group.offset;
+      const [lo, hi] = CONTINUOUS_RANGE[s.group.concept] || [-1, 1];
+      const scale = Math.max(Math.abs(lo), Math.abs(hi));
+      const a = v.applied[n];
+      setCentred(s.bars.predicted, (v.predicted[n] ?? 0) / scale);
+      setCentred(s.bars.oracle, (v.oracle[n] ?? 0) / scale);
+      setCentred(s.bars.applied, (a ?? 0) / scale);
+      setText(s.applied, fmt(a, 2));
+      s.applied.dataset.value = String(a);
+      const forced = !!v.overridden[n];
+      s.applied.dataset.forced = String(forced);
+      s.el.classList.toggle('forced', forced);
+      s.badge.classList.toggle('hidden', !forced);
+      setText(s.badge, this.oracle.includes(s.group.concept) && !this.heldFor(s.group) ? 'oracle' : 'forced');
+      // The slider follows the applied value unless the operator holds it or is moving it.
+      if (!this.heldFor(s.group) && !s.dragging && document.activeElement !== s.input && typeof a === 'number') {
+        s.input.value = String(a);
+        setText(s.valueEl, a.toFixed(2));
+      }
+    }
+  }
+}

@@ -1,0 +1,411 @@
+// The dashboard's wire protocol, version 1: the JavaScript mirror of
+// server/dashboard/src/protocol.rs (the authority) and docs/protocol.md.
+// This is the one module that knows message shapes: every client message is built (and checked)
+// here, and every server message is checked here before the UI reads it.
+
+export const PROTOCOL_VERSION = 1;
+
+/** The five concepts, in layout order (Concept::ALL). */
+export const CONCEPTS = Object.freeze(['range', 'strategy', 'target', 'orientation', 'position']);
+
+/** Discrete (softmax groups) or continuous (real nodes), per concept (Concept::kind). */
+export const CONCEPT_KIND = Object.freeze({
+  range: 'discrete',
+  strategy: 'discrete',
+  target: 'discrete',
+  orientation: 'continuous',
+  position: 'continuous',
+});
+
+/** Concepts whose groups are per opponent (they take an `opponent` in overrides). */
+export const PER_OPPONENT = Object.freeze(['range', 'orientation', 'position']);
+
+/** Strategy values, in the Strategy group's node order (Strategy::ALL). */
+export const STRATEGY_VALUES = Object.freeze(['left', 'right', 'random']);
+
+/** Value ranges of continuous concepts: Orientation in radians, Position scaled. */
+export const CONTINUOUS_RANGE = Object.freeze({
+  orientation: Object.freeze([-Math.PI, Math.PI]),
+  position: Object.freeze([-1, 1]),
+});
+
+export const CONTROL_ACTIONS = Object.freeze(['play', 'pause', 'step']);
+export const OVERRIDE_MODES = Object.freeze(['hold', 'once']);
+export const PANES = Object.freeze(['main', 'twin']);
+export const OUTCOMES = Object.freeze(['fort_reached', 'all_tagged', 'time_limit']);
+export const ERROR_CODES = Object.freeze(['bad_message', 'out_of_range', 'too_large', 'rate_limited', 'unsupported', 'busy']);
+
+/** Types of the messages the server sends (ServerMessage). */
+export const SERVER = Object.freeze({
+  HELLO: 'hello',
+  EPISODE: 'episode',
+  FRAME: 'frame',
+  OVERRIDES: 'overrides',
+  FORKED: 'forked',
+  UNFORKED: 'unforked',
+  BATCH_PROGRESS: 'batch_progress',
+  BATCH_RESULT: 'batch_result',
+  ERROR: 'error',
+});
+
+/** Types of the messages the client sends (ClientMessage). */
+export const CLIENT = Object.freeze({
+  NEW_EPISODE: 'new_episode',
+  CONTROL: 'control',
+  OVERRIDE: 'override',
+  CLEAR_OVERRIDE: 'clear_override',
+  ORACLE: 'oracle',
+  FORK: 'fork',
+  UNFORK: 'unfork',
+  SEEK: 'seek',
+  BATCH: 'batch',
+});
+
+/** Allowed fields of each client message (the server denies unknown fields). */
+export const CLIENT_FIELDS = Object.freeze({
+  new_episode: ['model', 'profile', 'strategy', 'seed'],
+  control: ['action', 'speed'],
+  override: ['defender', 'concept', 'opponent', 'value', 'mode'],
+  clear_override: ['defender', 'concept', 'opponent'],
+  oracle: ['concepts'],
+  fork: [],
+  unfork: [],
+  seek: ['step'],
+  batch: ['episodes', 'seed'],
+});
+
+/** A message that does not follow the protocol. */
+export class ProtocolError extends Error {
+  constructor(message) {
+    super(message);
+    this.name = 'ProtocolError';
+  }
+}
+
+function fail(message) {
+  throw new ProtocolError(message);
+}
+
+const isObject = (v) => v !== null && typeof v === 'object' && !Array.isArray(v);
+const isUint = (v) => Number.isSafeInteger(v) && v >= 0;
+const isFiniteNumber = (v) => typeof v === 'number' && Number.isFinite(v);
+const absent = (v) => v === undefined || v === null;
+
+function optUint(name, v) {
+  if (!absent(v) && !isUint(v)) fail(`${name} must be a non-negative integer (got ${JSON.stringify(v)})`);
+}
+const U64_MAX = 18446744073709551615n;
+/** A u64 seed: a safe integer, or a string of digits (seeds above 2^53 do not fit a JS number). */
+function isSeed(v) {
+  if (isUint(v)) return true;
+  return typeof v === 'string' && /^\d{1,20}$/.test(v) && BigInt(v) <= U64_MAX;
+}
+function optSeed(name, v) {
+  if (!absent(v) && !isSeed(v)) fail(`${name} must be an integer from 0 to 2^64 - 1 (got ${JSON.stringify(v)})`);
+}
+function optString(name, v) {
+  if (!absent(v) && typeof v !== 'string') fail(`${name} must be a string (got ${JSON.stringify(v)})`);
+}
+function oneOf(name, v, allowed) {
+  if (!allowed.includes(v)) fail(`${name} must be one of ${allowed.join(', ')} (got ${JSON.stringify(v)})`);
+}
+
+/** Drops absent (undefined) fields, so the JSON holds only what was given. */
+function compact(obj) {
+  const out = {};
+  for (const [k, v] of Object.entries(obj)) if (v !== undefined) out[k] = v;
+  return out;
+}
+
+/**
+ * Checks a client message object strictly, as the server parses it: a known type, no unknown
+ * fields, fields of the right kind. Returns the message; throws ProtocolError otherwise.
+ */
+export function validateClient(msg) {
+  if (!isObject(msg)) fail('a message must be an object');
+  const fields = CLIENT_FIELDS[msg.type];
+  if (!fields) fail(`unknown client message type ${JSON.stringify(msg.type)}`);
+  for (const k of Object.keys(msg)) {
+    if (k !== 'type' && !fields.includes(k)) fail(`${msg.type}: unknown field ${k}`);
+  }
+  switch (msg.type) {
+    case 'new_episode':
+      optString('model', msg.model);
+      optString('profile', msg.profile);
+      optString('strategy', msg.strategy);
+      optSeed('seed', msg.seed);
+      break;
+    case 'control':
+      oneOf('action', msg.action, CONTROL_ACTIONS);
+      if (!absent(msg.speed) && !(isFiniteNumber(msg.speed) && msg.speed > 0)) fail('speed must be a positive number');
+      break;
+    case 'override': {
+      optUint('defender', msg.defender);
+      oneOf('concept', msg.concept, CONCEPTS);
+      optUint('opponent', msg.opponent);
+      if (!absent(msg.mode)) oneOf('mode', msg.mode, OVERRIDE_MODES);
+      const perOpponent = PER_OPPONENT.includes(msg.concept);
+      if (perOpponent && absent(msg.opponent)) fail(`override of ${msg.concept} needs an opponent`);
+      if (!perOpponent && !absent(msg.opponent)) fail(`override of ${msg.concept} takes no opponent`);
+      const v = msg.value;
+      switch (msg.concept) {
+        case 'strategy':
+          oneOf('strategy value', v, STRATEGY_VALUES);
+          break;
+        case 'range':
+          if (typeof v !== 'boolean') fail('range value must be true (in range) or false');
+          break;
+        case 'target':
+          if (!isUint(v)) fail('target value must be an opponent index');
+          break;
+        default:
+          if (!isFiniteNumber(v)) fail(`${msg.concept} value must be a finite number`);
+      }
+      break;
+    }
+    case 'clear_override':
+      optUint('defender', msg.defender);
+      if (!absent(msg.concept)) oneOf('concept', msg.concept, CONCEPTS);
+      optUint('opponent', msg.opponent);
+      break;
+    case 'oracle':
+      if (!Array.isArray(msg.concepts)) fail('oracle concepts must be a list');
+      for (const c of msg.concepts) oneOf('oracle concept', c, CONCEPTS);
+      break;
+    case 'seek':
+      if (!isUint(msg.step) || msg.step > 0xffffffff) fail('seek step must be a non-negative integer');
+      break;
+    case 'batch':
+      if (!isUint(msg.episodes)) fail('batch episodes must be a non-negative integer');
+      optSeed('seed', msg.seed);
+      break;
+    default:
+      break;
+  }
+  return msg;
+}
+
+// ---- Client message constructors (each returns a checked plain object) ----
+
+/** Start a new episode; every field optional (the current choice is kept, a random seed when absent). */
+export function newEpisode({ model, profile, strategy, seed } = {}) {
+  return validateClient(compact({ type: CLIENT.NEW_EPISODE, model, profile, strategy, seed }));
+}
+
+/** Playback: `play`, `pause` or `step`, with an optional speed in steps per second. */
+export function control(action, speed) {
+  return validateClient(compact({ type: CLIENT.CONTROL, action, speed }));
+}
+
+/**
+ * Force a concept from the next step. `defender` null or undefined: every defender.
+ * Values: strategy "left" | "right" | "random"; range true | false (with `opponent`);
+ * target an opponent index; orientation radians and position [-1, 1] (with `opponent`).
+ */
+export function override({ defender = null, concept, opponent, value, mode = 'hold' }) {
+  return validateClient(compact({ type: CLIENT.OVERRIDE, defender, concept, opponent, value, mode }));
+}
+
+/** Clear matching overrides (absent fields match all). */
+export function clearOverride({ defender, concept, opponent } = {}) {
+  return validateClient(compact({ type: CLIENT.CLEAR_OVERRIDE, defender, concept, opponent }));
+}
+
+/** Let the oracle set these concept groups each step (empty: off). */
+export function oracle(concepts) {
+  return validateClient({ type: CLIENT.ORACLE, concepts: [...concepts] });
+}
+
+export function fork() {
+  return validateClient({ type: CLIENT.FORK });
+}
+
+export function unfork() {
+  return validateClient({ type: CLIENT.UNFORK });
+}
+
+/** Pause and show recorded step `step` of the current episode. */
+export function seek(step) {
+  return validateClient({ type: CLIENT.SEEK, step });
+}
+
+/** Compare `episodes` episodes with and without the current intervention (same seeds). */
+export function batch(episodes, seed) {
+  return validateClient(compact({ type: CLIENT.BATCH, episodes, seed }));
+}
+
+/**
+ * Serialises a client message, refusing one over the server's size limit. A seed given as a
+ * string of digits is written as a JSON number, exactly.
+ */
+export function encodeClient(msg, maxBytes = Infinity) {
+  let text = JSON.stringify(validateClient(msg));
+  if (typeof msg.seed === 'string') text = text.replace(`"seed":"${msg.seed}"`, `"seed":${msg.seed}`);
+  const bytes = new TextEncoder().encode(text).length;
+  if (bytes > maxBytes) fail(`message of ${bytes} bytes exceeds the limit of ${maxBytes}`);
+  return text;
+}
+
+// ---- Server messages ----
+
+function need(msg, field, check, what) {
+  if (!check(msg[field])) fail(`${msg.type}: field ${field} must be ${what} (got ${JSON.stringify(msg[field])})`);
+}
+const isArray = Array.isArray;
+const isString = (v) => typeof v === 'string';
+const isBool = (v) => typeof v === 'boolean';
+const isPair = (v) => isArray(v) && v.length === 2 && v.every(isFiniteNumber);
+
+function checkSchema(s, where) {
+  if (!isObject(s)) fail(`${where}: schema must be an object`);
+  if (!isUint(s.n_opponents)) fail(`${where}: schema.n_opponents must be an integer`);
+  if (!isArray(s.concepts) || !isArray(s.groups) || !isArray(s.node_labels)) fail(`${where}: schema lists missing`);
+  for (const g of s.groups) {
+    if (!CONCEPTS.includes(g.concept) || !['discrete', 'continuous'].includes(g.kind) || !isUint(g.offset) || !isUint(g.len)) {
+      fail(`${where}: bad schema group ${JSON.stringify(g)}`);
+    }
+    if (g.offset + g.len > s.node_labels.length) fail(`${where}: schema group ${g.label} exceeds the nodes`);
+  }
+}
+
+function checkProportion(p, where) {
+  if (!isObject(p) || !['successes', 'trials', 'rate', 'low', 'high'].every((k) => isFiniteNumber(p[k]))) {
+    fail(`${where} must be a proportion {successes, trials, rate, low, high}`);
+  }
+}
+
+const SERVER_CHECKS = {
+  hello(m) {
+    need(m, 'protocol', isUint, 'an integer');
+    if (m.protocol !== PROTOCOL_VERSION) fail(`the server speaks protocol ${m.protocol}, this page speaks ${PROTOCOL_VERSION}`);
+    need(m, 'session', isString, 'a string');
+    need(m, 'models', isArray, 'a list');
+    for (const model of m.models) {
+      if (!isObject(model) || !isString(model.name)) fail('hello: every model needs a name');
+      checkSchema(model.schema, `hello model ${model.name}`);
+    }
+    need(m, 'profiles', isArray, 'a list');
+    need(m, 'strategies', isArray, 'a list');
+    need(m, 'actions', isArray, 'a list');
+    need(m, 'limits', isObject, 'an object');
+  },
+  episode(m) {
+    need(m, 'episode', isUint, 'an integer');
+    need(m, 'model', isString, 'a string');
+    need(m, 'teams', isString, 'a string');
+    checkSchema(m.schema, 'episode');
+    need(m, 'arena', isObject, 'an object');
+    const a = m.arena;
+    if (!isPair(a.x_bounds) || !isPair(a.y_bounds) || !isPair(a.fort_center)) fail('episode: arena bounds and fort_center must be pairs');
+    for (const k of ['fort_radius', 'agent_radius', 'tag_range', 'tag_half_angle']) {
+      if (!isFiniteNumber(a[k])) fail(`episode: arena.${k} must be a number`);
+    }
+  },
+  frame(m) {
+    if (!PANES.includes(m.pane)) fail(`frame: pane must be main or twin (got ${JSON.stringify(m.pane)})`);
+    need(m, 'episode', isUint, 'an integer');
+    need(m, 'step', isUint, 'an integer');
+    need(m, 'live', isBool, 'a boolean');
+    need(m, 'playing', isBool, 'a boolean');
+    need(m, 'agents', isArray, 'a list');
+    for (const a of m.agents) {
+      if (!isObject(a) || !['defender', 'attacker'].includes(a.team) || !isPair(a.pos) || !isFiniteNumber(a.heading)) {
+        fail(`frame: bad agent ${JSON.stringify(a)}`);
+      }
+    }
+    need(m, 'defenders', isArray, 'a list');
+    for (const d of m.defenders) {
+      if (!isObject(d) || !isArray(d.probs) || !isArray(d.predicted) || !isArray(d.applied) || !isArray(d.oracle) || !isArray(d.overridden)) {
+        fail('frame: every defender needs probs, predicted, applied, oracle and overridden');
+      }
+    }
+    if (!absent(m.concept_errors) && !isObject(m.concept_errors)) fail('frame: concept_errors must be an object');
+    if (!absent(m.outcome) && !(isObject(m.outcome) && OUTCOMES.includes(m.outcome.outcome))) fail('frame: bad outcome');
+    if (!absent(m.twin) && !(isObject(m.twin) && isUint(m.twin.forked_at))) fail('frame: bad twin');
+  },
+  overrides(m) {
+    need(m, 'overrides', isArray, 'a list');
+    need(m, 'oracle', isArray, 'a list');
+  },
+  forked(m) {
+    need(m, 'step', isUint, 'an integer');
+  },
+  unforked() {},
+  batch_progress(m) {
+    need(m, 'done', isUint, 'an integer');
+    need(m, 'total', isUint, 'an integer');
+  },
+  batch_result(m) {
+    checkProportion(m.intervened, 'batch_result.intervened');
+    checkProportion(m.predicted, 'batch_result.predicted');
+    need(m, 'fisher_p', isFiniteNumber, 'a number');
+  },
+  error(m) {
+    need(m, 'code', isString, 'a string');
+    need(m, 'message', isString, 'a string');
+  },
+};
+
+/**
+ * Parses and checks one server text frame. Throws ProtocolError on anything unexpected.
+ * `episode` and `batch_result` also get `seed_exact`: the seed's digits as sent (a u64 seed above
+ * 2^53 loses precision as a JS number).
+ */
+export function parseServer(text) {
+  let msg;
+  try {
+    msg = JSON.parse(text);
+  } catch (e) {
+    fail(`not JSON: ${e.message}`);
+  }
+  if (!isObject(msg)) fail('a server message must be an object');
+  const check = SERVER_CHECKS[msg.type];
+  if (!check) fail(`unknown server message type ${JSON.stringify(msg.type)}`);
+  check(msg);
+  if (msg.type === SERVER.EPISODE || msg.type === SERVER.BATCH_RESULT) {
+    const m = /"seed"\s*:\s*(\d+)/.exec(text);
+    msg.seed_exact = m ? m[1] : String(msg.seed);
+  }
+  return msg;
+}
+
+// ---- Helpers on shapes ----
+
+/** Defender and attacker counts from a teams string such as "2v3". */
+export function parseTeams(teams) {
+  const m = /^(\d+)v(\d+)$/.exec(teams || '');
+  return m ? { defenders: Number(m[1]), attackers: Number(m[2]) } : null;
+}
+
+/** The value a node of a discrete group stands for, as an override takes it. */
+export function discreteNodeValue(group, k) {
+  switch (group.concept) {
+    case 'strategy':
+      return STRATEGY_VALUES[k];
+    case 'range':
+      return k === 1; // [not taggable, taggable now]
+    case 'target':
+      return k; // one-hot of the pursued opponent
+    default:
+      return undefined;
+  }
+}
+
+/** The node (within its group) that an override value selects, for discrete groups. */
+export function discreteValueNode(concept, value) {
+  switch (concept) {
+    case 'strategy':
+      return STRATEGY_VALUES.indexOf(value);
+    case 'range':
+      return value === true ? 1 : value === false ? 0 : -1;
+    case 'target':
+      return Number.isInteger(value) ? value : -1;
+    default:
+      return -1;
+  }
+}
+
+/** Stable key of a node for ids: the strategy name, "true"/"false" for Range, the index for Target. */
+export function nodeKey(group, k) {
+  return String(discreteNodeValue(group, k));
+}
