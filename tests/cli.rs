@@ -235,10 +235,35 @@ fn train_resume_and_eval_run_end_to_end() {
     let small = scratch("small-train.json");
     std::fs::write(&small, r#"{"batch_steps": 640, "seq_len": 20, "minibatch_seqs": 8, "epochs": 1, "eval_every": 1, "eval_episodes": 2, "checkpoint_every": 1}"#).unwrap();
     let d = dir.to_str().unwrap();
-    let o = intervene(&["train", "--out", d, "--model", "soft", "--steps", "1280", "--config", small.to_str().unwrap(), "--seed", "4"]);
+    let rrd = scratch("train.rrd");
+    let o = intervene(&[
+        "train",
+        "--out",
+        d,
+        "--model",
+        "soft",
+        "--steps",
+        "1280",
+        "--config",
+        small.to_str().unwrap(),
+        "--seed",
+        "4",
+        "--rerun-save",
+        rrd.to_str().unwrap(),
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
+    assert!(
+        std::fs::metadata(&rrd).unwrap().len() > 1000,
+        "metrics logged to Rerun"
+    );
     assert!(stdout(&o).contains("finished"));
-    for f in ["config.json", "metrics.jsonl", "curves.svg", "best/model.json", "latest/state.json"] {
+    for f in [
+        "config.json",
+        "metrics.jsonl",
+        "curves.svg",
+        "best/model.json",
+        "latest/state.json",
+    ] {
         assert!(dir.join(f).exists(), "{f}");
     }
     let svg = std::fs::read_to_string(dir.join("curves.svg")).unwrap();
@@ -247,20 +272,46 @@ fn train_resume_and_eval_run_end_to_end() {
     let o = intervene(&["train", "--out", d, "--resume", "--steps", "2560"]);
     assert!(o.status.success(), "{}", stderr(&o));
     let lines = std::fs::read_to_string(dir.join("metrics.jsonl")).unwrap();
-    let iterations: Vec<u64> = lines.lines().map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap()["iteration"].as_u64().unwrap()).collect();
+    let iterations: Vec<u64> = lines
+        .lines()
+        .map(|l| {
+            serde_json::from_str::<serde_json::Value>(l).unwrap()["iteration"]
+                .as_u64()
+                .unwrap()
+        })
+        .collect();
     assert_eq!(iterations, [1, 2, 3, 4]);
     // A new run in a used folder is refused.
     let again = intervene(&["train", "--out", d, "--steps", "640"]);
     assert!(!again.status.success() && stderr(&again).contains("--resume"));
     // Evaluate the run (its best/) against itself: a table, JSON, and Fisher's test for two.
     let json = scratch("eval.json");
-    let o = intervene(&["eval", "--checkpoint", d, "--checkpoint", d, "-n", "4", "--oracle", "all", "--json", json.to_str().unwrap()]);
+    let o = intervene(&[
+        "eval",
+        "--checkpoint",
+        d,
+        "--checkpoint",
+        d,
+        "-n",
+        "4",
+        "--oracle",
+        "all",
+        "--json",
+        json.to_str().unwrap(),
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
-    assert!(stdout(&o).contains("| soft 2v2 | none |") && stdout(&o).contains("oracle: range, strategy, target"));
+    assert!(
+        stdout(&o).contains("| soft 2v2 | none |")
+            && stdout(&o).contains("oracle: range, strategy, target")
+    );
     assert!(stdout(&o).contains("Fisher's exact test"));
-    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     assert_eq!(v["results"][0]["plain"]["episodes"], 4);
-    assert!((v["fisher_p_value"].as_f64().unwrap() - 1.0).abs() < 1e-9, "identical models");
+    assert!(
+        (v["fisher_p_value"].as_f64().unwrap() - 1.0).abs() < 1e-9,
+        "identical models"
+    );
     // A folder that is no checkpoint.
     let o = intervene(&["eval", "--checkpoint", "/nonexistent/run"]);
     assert!(!o.status.success() && stderr(&o).contains("is not a checkpoint"));
@@ -271,7 +322,15 @@ fn the_shipped_models_evaluate() {
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..");
     for v in ["hard", "soft", "base"] {
         let dir = root.join(format!("assets/models/{v}-2v2"));
-        let o = intervene(&["eval", "--checkpoint", dir.to_str().unwrap(), "-n", "3", "--oracle", "none"]);
+        let o = intervene(&[
+            "eval",
+            "--checkpoint",
+            dir.to_str().unwrap(),
+            "-n",
+            "3",
+            "--oracle",
+            "none",
+        ]);
         assert!(o.status.success(), "{v}: {}", stderr(&o));
         assert!(stdout(&o).contains(&format!("| {v} 2v2 | none |")));
     }
@@ -282,6 +341,8 @@ fn serve_refuses_to_bind_beyond_loopback_without_a_token() {
     let o = intervene(&["serve", "--host", "0.0.0.0", "--port", "0"]);
     assert!(!o.status.success());
     assert!(stderr(&o).contains("--public"), "{}", stderr(&o));
-    let o = intervene(&["serve", "--host", "0.0.0.0", "--port", "0", "--public", "--token", "short"]);
+    let o = intervene(&[
+        "serve", "--host", "0.0.0.0", "--port", "0", "--public", "--token", "short",
+    ]);
     assert!(!o.status.success() && stderr(&o).contains("--token"));
 }

@@ -36,14 +36,46 @@ pub struct TrainRequest {
     pub seed: u64,
     /// Compute device.
     pub device: Device,
+    /// Also log the metrics to this Rerun recording (`.rrd`).
+    pub rerun_save: Option<PathBuf>,
+    /// Also stream the metrics to a Rerun viewer at this URL.
+    pub rerun_connect: Option<String>,
 }
 
 struct Bar {
     bar: ProgressBar,
+    rerun: Option<rerun::RecordingStream>,
+}
+
+impl Bar {
+    /// Logs every numeric metric of the line as a Rerun time series under `train/`.
+    fn log_to_rerun(&self, line: &MetricsLine) {
+        let Some(rec) = &self.rerun else { return };
+        rec.set_time_sequence("iteration", line.metrics.iteration as i64);
+        rec.set_time_sequence("global_step", line.metrics.global_step as i64);
+        let value = serde_json::to_value(line).expect("metrics serialise");
+        let mut flat = Vec::new();
+        flatten("train", &value, &mut flat);
+        for (path, x) in flat {
+            let _ = rec.log(path, &rerun::Scalars::single(x));
+        }
+    }
+}
+
+/// `(path, number)` for every number in a JSON tree.
+fn flatten(prefix: &str, v: &serde_json::Value, out: &mut Vec<(String, f64)>) {
+    match v {
+        serde_json::Value::Number(n) => out.extend(n.as_f64().map(|x| (prefix.to_string(), x))),
+        serde_json::Value::Object(o) => o
+            .iter()
+            .for_each(|(k, v)| flatten(&format!("{prefix}/{k}"), v, out)),
+        _ => {}
+    }
 }
 
 impl Observer for Bar {
     fn iteration(&mut self, line: &MetricsLine, config: &TrainConfig) {
+        self.log_to_rerun(line);
         let m = &line.metrics;
         self.bar.set_length(config.total_steps);
         self.bar.set_position(m.global_step.min(config.total_steps));
@@ -118,9 +150,28 @@ pub fn train(req: TrainRequest) -> Result<()> {
         )
         .expect("valid template"),
     );
-    let mut observer = Bar { bar: bar.clone() };
+    let rerun = match (&req.rerun_save, &req.rerun_connect) {
+        (Some(p), _) => Some(
+            rerun::RecordingStreamBuilder::new("intervene-train")
+                .save(p)
+                .with_context(|| format!("opening {}", p.display()))?,
+        ),
+        (_, Some(u)) => Some(
+            rerun::RecordingStreamBuilder::new("intervene-train")
+                .connect_grpc_opts(u.clone())
+                .with_context(|| format!("connecting to {u}"))?,
+        ),
+        _ => None,
+    };
+    let mut observer = Bar {
+        bar: bar.clone(),
+        rerun,
+    };
     let end = intervene_train::train(&req.out, start, &req.device, &stop, &mut observer)?;
     bar.finish();
+    if let Some(rec) = observer.rerun.take() {
+        let _ = rec.flush_blocking();
+    }
     match end {
         RunEnd::Finished => println!(
             "finished: {} (best policy in {}/best, curves in {}/curves.svg)",

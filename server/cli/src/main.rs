@@ -112,6 +112,12 @@ struct TrainArgs {
     /// Compute device: cpu (or gpu, when built with --features gpu).
     #[arg(long, default_value = "cpu")]
     device: String,
+    /// Also log the training metrics to this Rerun recording (.rrd).
+    #[arg(long, conflicts_with = "rerun_connect")]
+    rerun_save: Option<PathBuf>,
+    /// Also stream the training metrics to a running Rerun viewer (e.g. rerun+http://127.0.0.1:9876/proxy).
+    #[arg(long)]
+    rerun_connect: Option<String>,
 }
 
 #[derive(Args, Debug)]
@@ -254,6 +260,8 @@ fn main() -> Result<()> {
                 device: intervene_policy::device::by_name(&a.device)
                     .map_err(anyhow::Error::msg)?
                     .autodiff(),
+                rerun_save: a.rerun_save,
+                rerun_connect: a.rerun_connect,
             })
         }
         Command::Eval(a) => {

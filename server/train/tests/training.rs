@@ -254,3 +254,23 @@ fn invalid_configs_are_refused_with_the_field() {
     c.teams = "3v3".into();
     assert!(c.validate().unwrap_err().contains("model"));
 }
+
+#[test]
+fn a_seed_makes_a_run_repeatable() {
+    let run = |seed: u64| {
+        let dev = Device::flex().autodiff();
+        let mut cfg = tiny(Variant::Hard);
+        cfg.seed = seed;
+        dev.seed(seed);
+        let policy = ConceptPolicy::init(cfg.model.clone(), &dev);
+        let mut ppo = Ppo::new(cfg, policy, &dev, None).unwrap();
+        (0..2)
+            .map(|_| {
+                let m = ppo.iterate();
+                (m.policy_loss, m.concept_loss, m.episodes, m.win_rate)
+            })
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(run(5), run(5));
+    assert_ne!(run(5), run(6));
+}
