@@ -101,3 +101,50 @@ impl Client {
         let _ = self.ws.close(None).await;
     }
 }
+
+/// A minimal HTTP/1.1 GET on loopback: the status line with the headers, and the body (chunked
+/// bodies decoded). For tests of the dashboard's HTTP routes without an HTTP client crate.
+pub async fn http_get(addr: std::net::SocketAddr, path: &str) -> Result<(String, Vec<u8>)> {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let mut stream = TcpStream::connect(addr)
+        .await
+        .with_context(|| format!("connecting to {addr}"))?;
+    stream
+        .write_all(
+            format!("GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n").as_bytes(),
+        )
+        .await?;
+    let mut buf = Vec::new();
+    stream.read_to_end(&mut buf).await?;
+    let split = buf
+        .windows(4)
+        .position(|w| w == b"\r\n\r\n")
+        .ok_or_else(|| anyhow!("no end of headers"))?;
+    let head = String::from_utf8_lossy(&buf[..split]).into_owned();
+    let body = buf[split + 4..].to_vec();
+    let body = if head
+        .to_ascii_lowercase()
+        .contains("transfer-encoding: chunked")
+    {
+        dechunk(&body)?
+    } else {
+        body
+    };
+    Ok((head, body))
+}
+
+fn dechunk(mut b: &[u8]) -> Result<Vec<u8>> {
+    let mut out = Vec::new();
+    while let Some(eol) = b.windows(2).position(|w| w == b"\r\n") {
+        let size = usize::from_str_radix(std::str::from_utf8(&b[..eol])?.trim(), 16)?;
+        if size == 0 {
+            break;
+        }
+        out.extend_from_slice(
+            b.get(eol + 2..eol + 2 + size)
+                .ok_or_else(|| anyhow!("truncated chunk"))?,
+        );
+        b = b.get(eol + 4 + size..).unwrap_or(&[]);
+    }
+    Ok(out)
+}

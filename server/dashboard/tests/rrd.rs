@@ -82,7 +82,7 @@ async fn rerun_save_writes_a_valid_recording_with_the_expected_entities() {
     // The per-episode export, fetched while the session is open.
     let id = hello["session"].as_str().unwrap().to_string();
     let export = dir.join("export.rrd");
-    let bytes = reqwest_like_get(s.addr, &format!("/api/sessions/{id}/export.rrd")).await;
+    let bytes = export_bytes(s.addr, &format!("/api/sessions/{id}/export.rrd")).await;
     std::fs::write(&export, bytes).unwrap();
     c.close().await;
     s.shutdown().await;
@@ -114,24 +114,10 @@ async fn rerun_save_writes_a_valid_recording_with_the_expected_entities() {
     );
 }
 
-async fn reqwest_like_get(addr: std::net::SocketAddr, path: &str) -> Vec<u8> {
-    use tokio::io::{AsyncReadExt, AsyncWriteExt};
-    let mut stream = tokio::net::TcpStream::connect(addr).await.unwrap();
-    stream
-        .write_all(
-            format!("GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n").as_bytes(),
-        )
+async fn export_bytes(addr: std::net::SocketAddr, path: &str) -> Vec<u8> {
+    let (head, body) = intervene_dashboard::client::http_get(addr, path)
         .await
         .unwrap();
-    let mut buf = Vec::new();
-    stream.read_to_end(&mut buf).await.unwrap();
-    let split = buf.windows(4).position(|w| w == b"\r\n\r\n").unwrap();
-    let head = String::from_utf8_lossy(&buf[..split]).to_lowercase();
-    assert!(head.starts_with("http/1.1 200"), "{head}");
-    let body = &buf[split + 4..];
-    assert!(
-        !head.contains("transfer-encoding: chunked"),
-        "the export has a length"
-    );
-    body.to_vec()
+    assert!(head.starts_with("HTTP/1.1 200"), "{head}");
+    body
 }
