@@ -26,7 +26,9 @@ struct Tally {
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();
-    let dir = args.get(1).cloned().unwrap_or_else(|| concat!(env!("CARGO_MANIFEST_DIR"), "/../../assets/models/hard-2v2").into());
+    let dir = args.get(1).cloned().unwrap_or_else(|| {
+        concat!(env!("CARGO_MANIFEST_DIR"), "/../../assets/models/hard-2v2").into()
+    });
     let episodes: u64 = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(200);
     let device = intervene_policy::device::cpu();
     let policy = load_policy(std::path::Path::new(&dir), &device)?;
@@ -36,7 +38,13 @@ fn main() -> anyhow::Result<()> {
     let run = |overrides: &Overrides| -> Tally {
         let mut env = Env::new(GameConfig::sim(), teams, StrategyChoice::Sampled).unwrap();
         let mut agent = PolicyAgent::new(&policy, 2, &device);
-        let mut t = Tally { wins: 0, x_sum: 0.0, x_n: 0, tag_p: 0.0, tag_n: 0 };
+        let mut t = Tally {
+            wins: 0,
+            x_sum: 0.0,
+            x_n: 0,
+            tag_p: 0.0,
+            tag_n: 0,
+        };
         for k in 0..episodes {
             let seed = derive_seed(0, k);
             env.reset(seed);
@@ -61,9 +69,20 @@ fn main() -> anyhow::Result<()> {
         }
         t
     };
-    let with = |concept: Concept, opponent: Option<usize>, value: serde_json::Value, defenders: &[usize]| {
+    let with = |concept: Concept,
+                opponent: Option<usize>,
+                value: serde_json::Value,
+                defenders: &[usize]| {
         let mut o = Overrides::default();
-        o.set(&schema, defenders, concept, opponent, value, OverrideMode::Hold).unwrap();
+        o.set(
+            &schema,
+            defenders,
+            concept,
+            opponent,
+            value,
+            OverrideMode::Hold,
+        )
+        .unwrap();
         o
     };
     let plain = run(&Overrides::default());
@@ -73,17 +92,51 @@ fn main() -> anyhow::Result<()> {
     let row = |name: &str, t: &Tally| {
         let p = Proportion::wilson(t.wins, episodes);
         let f = fisher_exact(t.wins, episodes - t.wins, plain.wins, episodes - plain.wins);
-        println!("| {name} | {:+.3} | {:.3} | {:.3} [{:.3}, {:.3}] | {f:.3} |", t.x_sum / t.x_n.max(1) as f64, t.tag_p / t.tag_n.max(1) as f64, p.rate, p.low, p.high);
+        println!(
+            "| {name} | {:+.3} | {:.3} | {:.3} [{:.3}, {:.3}] | {f:.3} |",
+            t.x_sum / t.x_n.max(1) as f64,
+            t.tag_p / t.tag_n.max(1) as f64,
+            p.rate,
+            p.low,
+            p.high
+        );
     };
     row("none", &plain);
-    row("Strategy = left", &run(&with(Concept::Strategy, None, json!("left"), &all)));
-    row("Strategy = right", &run(&with(Concept::Strategy, None, json!("right"), &all)));
+    row(
+        "Strategy = left",
+        &run(&with(Concept::Strategy, None, json!("left"), &all)),
+    );
+    row(
+        "Strategy = right",
+        &run(&with(Concept::Strategy, None, json!("right"), &all)),
+    );
     let mut in_range = with(Concept::Range, Some(0), json!(true), &all);
-    in_range.set(&schema, &all, Concept::Range, Some(1), json!(true), OverrideMode::Hold).unwrap();
+    in_range
+        .set(
+            &schema,
+            &all,
+            Concept::Range,
+            Some(1),
+            json!(true),
+            OverrideMode::Hold,
+        )
+        .unwrap();
     row("Range = in range (both opponents)", &run(&in_range));
     let mut out_of_range = with(Concept::Range, Some(0), json!(false), &all);
-    out_of_range.set(&schema, &all, Concept::Range, Some(1), json!(false), OverrideMode::Hold).unwrap();
+    out_of_range
+        .set(
+            &schema,
+            &all,
+            Concept::Range,
+            Some(1),
+            json!(false),
+            OverrideMode::Hold,
+        )
+        .unwrap();
     row("Range = out of range (both opponents)", &run(&out_of_range));
-    row("Target = opponent 1 for both defenders", &run(&with(Concept::Target, None, json!(0), &all)));
+    row(
+        "Target = opponent 1 for both defenders",
+        &run(&with(Concept::Target, None, json!(0), &all)),
+    );
     Ok(())
 }

@@ -16,6 +16,15 @@ use intervene_train::{
 };
 use std::sync::atomic::AtomicBool;
 
+/// burn's random initialisation draws from one generator per device, shared by every thread of
+/// this test binary; the tests that initialise models take turns so that each run's seed alone
+/// decides its numbers (a training run is one per process).
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 fn tiny(variant: Variant) -> TrainConfig {
     let teams = Teams::equal(2);
     let mut c = TrainConfig::new(
@@ -42,6 +51,7 @@ fn device() -> Device {
 
 #[test]
 fn a_tiny_run_keeps_losses_finite_and_learns_its_concepts() {
+    let _turn = serial();
     let dev = device();
     let cfg = tiny(Variant::Hard);
     let policy = ConceptPolicy::init(cfg.model.clone(), &dev);
@@ -86,6 +96,7 @@ fn scratch(name: &str) -> std::path::PathBuf {
 
 #[test]
 fn a_run_resumes_from_its_checkpoint_with_nothing_lost() {
+    let _turn = serial();
     let dev = device();
     let dir = scratch("resume");
     let stop = AtomicBool::new(false);
@@ -145,6 +156,7 @@ fn a_run_resumes_from_its_checkpoint_with_nothing_lost() {
 
 #[test]
 fn a_stop_request_saves_and_ends_the_run() {
+    let _turn = serial();
     let dev = device();
     let dir = scratch("stop");
     let stop = AtomicBool::new(true);
@@ -182,6 +194,7 @@ fn a_stop_request_saves_and_ends_the_run() {
 
 #[test]
 fn evaluation_is_repeatable_and_splits_by_strategy() {
+    let _turn = serial();
     let dev = Device::flex();
     dev.seed(1);
     let policy = ConceptPolicy::init(ModelConfig::variant(Variant::Hard, 28, 2), &dev);
@@ -222,6 +235,7 @@ fn evaluation_is_repeatable_and_splits_by_strategy() {
 
 #[test]
 fn global_gradient_clipping_bounds_the_total_norm() {
+    let _turn = serial();
     let dev = device();
     let layer = LinearConfig::new(4, 3).init(&dev);
     let x: Tensor<2> = Tensor::ones([5, 4], &dev).mul_scalar(10.0);
@@ -239,6 +253,7 @@ fn global_gradient_clipping_bounds_the_total_norm() {
 
 #[test]
 fn explained_variance_matches_hand_computed_values() {
+    let _turn = serial();
     use intervene_train::ppo::explained_variance;
     assert!((explained_variance(&[1.0, 2.0, 3.0], &[1.0, 2.0, 3.0]) - 1.0).abs() < 1e-12);
     // returns 1, 2, 3 (var 2/3), residuals 1, 0, -1 (var 2/3): 0.
@@ -247,6 +262,7 @@ fn explained_variance_matches_hand_computed_values() {
 
 #[test]
 fn invalid_configs_are_refused_with_the_field() {
+    let _turn = serial();
     let mut c = tiny(Variant::Hard);
     c.seq_len = 0;
     assert!(c.validate().unwrap_err().contains("seq_len"));
@@ -257,6 +273,7 @@ fn invalid_configs_are_refused_with_the_field() {
 
 #[test]
 fn a_seed_makes_a_run_repeatable() {
+    let _turn = serial();
     let run = |seed: u64| {
         let dev = Device::flex().autodiff();
         let mut cfg = tiny(Variant::Hard);
