@@ -11,7 +11,7 @@ use intervene_dashboard::overrides::Overrides;
 use intervene_dashboard::protocol::OverrideMode;
 use intervene_policy::agent::{PolicyAgent, Sampling};
 use intervene_policy::load_policy;
-use intervene_sim::rng::{derive_seed, Rng};
+use intervene_sim::rng::derive_seed;
 use intervene_sim::stats::{fisher_exact, Proportion};
 use intervene_sim::{Action, Concept, Env, GameConfig, StrategyChoice, Teams};
 use serde_json::json;
@@ -46,25 +46,22 @@ fn main() -> anyhow::Result<()> {
             tag_n: 0,
         };
         for k in 0..episodes {
-            let seed = derive_seed(0, k);
-            env.reset(seed);
-            agent.reset();
-            let mut rng = Rng::new(derive_seed(seed, 7));
-            let outcome = loop {
-                let no = overrides.node_overrides(&schema, &env);
-                let step = agent.act(&env, Some(&no), Sampling::Sample, &mut rng);
-                for d in 0..2 {
-                    if env.bodies()[d].alive {
-                        t.x_sum += env.bodies()[d].pos[0] as f64;
-                        t.x_n += 1;
-                        t.tag_p += step.probs[d * Action::COUNT + Action::Tag.index()] as f64;
-                        t.tag_n += 1;
+            let outcome = agent.play_episode(
+                &mut env,
+                derive_seed(0, k),
+                Sampling::Sample,
+                |env| Some(overrides.node_overrides(&schema, env)),
+                |env, step| {
+                    for d in 0..2 {
+                        if env.bodies()[d].alive {
+                            t.x_sum += env.bodies()[d].pos[0] as f64;
+                            t.x_n += 1;
+                            t.tag_p += step.probs[d * Action::COUNT + Action::Tag.index()] as f64;
+                            t.tag_n += 1;
+                        }
                     }
-                }
-                if let Some(o) = env.step(&step.actions) {
-                    break o;
-                }
-            };
+                },
+            );
             t.wins += outcome.defenders_win() as u64;
         }
         t

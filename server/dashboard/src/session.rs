@@ -648,17 +648,13 @@ impl BatchJob {
                 if cancelled() {
                     return None;
                 }
-                let seed = derive_seed(self.seed, k);
-                env.reset(seed);
-                agent.reset();
-                let mut rng = Rng::new(derive_seed(seed, 7));
-                let outcome = loop {
-                    let no = overrides.node_overrides(&schema, &env);
-                    let step = agent.act(&env, Some(&no), Sampling::Sample, &mut rng);
-                    if let Some(o) = env.step(&step.actions) {
-                        break o;
-                    }
-                };
+                let outcome = agent.play_episode(
+                    &mut env,
+                    derive_seed(self.seed, k),
+                    Sampling::Sample,
+                    |env| Some(overrides.node_overrides(&schema, env)),
+                    |_, _| {},
+                );
                 wins[arm] += outcome.defenders_win() as u64;
                 done += 1;
                 progress(done, total);

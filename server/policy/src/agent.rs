@@ -7,7 +7,7 @@ use crate::model::{ConceptPolicy, Intervention};
 use burn::tensor::activation::softmax;
 use burn::tensor::{Device, Tensor, TensorData};
 use intervene_sim::rng::Rng;
-use intervene_sim::{Action, Env};
+use intervene_sim::{Action, Env, Outcome};
 
 /// How actions are drawn from the policy's distribution.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -150,6 +150,33 @@ impl PolicyAgent {
             predicted,
             applied,
             oracle,
+        }
+    }
+}
+
+impl PolicyAgent {
+    /// Plays one whole episode from `env.reset(seed)`. Each step the policy acts under the
+    /// overrides `overrides(env)` returns, drawing actions from a stream derived from `seed` (the
+    /// same for every caller, so that an intervened and a plain arm differ only by the
+    /// intervention); `on_step` sees the state the policy acted on and what it did.
+    pub fn play_episode(
+        &mut self,
+        env: &mut Env,
+        seed: u64,
+        sampling: Sampling,
+        mut overrides: impl FnMut(&Env) -> Option<NodeOverrides>,
+        mut on_step: impl FnMut(&Env, &AgentStep),
+    ) -> Outcome {
+        env.reset(seed);
+        self.reset();
+        let mut rng = Rng::new(intervene_sim::rng::derive_seed(seed, 7));
+        loop {
+            let o = overrides(env);
+            let step = self.act(env, o.as_ref(), sampling, &mut rng);
+            on_step(env, &step);
+            if let Some(outcome) = env.step(&step.actions) {
+                return outcome;
+            }
         }
     }
 }

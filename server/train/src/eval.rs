@@ -6,7 +6,7 @@
 use intervene_policy::agent::{NodeOverrides, PolicyAgent, Sampling};
 use intervene_policy::loss::ConceptErrors;
 use intervene_policy::ConceptPolicy;
-use intervene_sim::rng::{derive_seed, Rng};
+use intervene_sim::rng::derive_seed;
 use intervene_sim::stats::Proportion;
 use intervene_sim::{Concept, Env, GameConfig, Strategy, StrategyChoice, Teams};
 use serde::Serialize;
@@ -89,33 +89,32 @@ pub fn evaluate(
     let mut errors = ConceptErrors::default();
     let mut errors_by: BTreeMap<Strategy, ConceptErrors> = BTreeMap::new();
     let mut steps = 0u64;
+    let mut full = vec![0.0; env.concept_len()];
     for ep in 0..spec.episodes {
         let seed = derive_seed(spec.seed, ep);
-        env.reset(seed);
-        agent.reset();
-        let mut rng = Rng::new(derive_seed(seed, 7));
-        let outcome = loop {
+        let outcome = agent.play_episode(
+            &mut env,
+            seed,
+            spec.sampling,
             // The oracle's values are the true concepts of this step, in the model's layout.
-            let step = if intervene {
-                let mut full = vec![0.0; env.concept_len()];
-                for d in 0..nd {
-                    env.write_concepts(d, &mut full);
-                    schema.select(&full, &mut overrides.values[d * j..(d + 1) * j]);
-                }
-                agent.act(&env, Some(&overrides), spec.sampling, &mut rng)
-            } else {
-                agent.act(&env, None, spec.sampling, &mut rng)
-            };
-            errors.add(&schema, &step.predicted, &step.oracle);
-            errors_by.entry(env.strategy()).or_default().add(
-                &schema,
-                &step.predicted,
-                &step.oracle,
-            );
-            if let Some(o) = env.step(&step.actions) {
-                break o;
-            }
-        };
+            |env| {
+                intervene.then(|| {
+                    for d in 0..nd {
+                        env.write_concepts(d, &mut full);
+                        schema.select(&full, &mut overrides.values[d * j..(d + 1) * j]);
+                    }
+                    overrides.clone()
+                })
+            },
+            |env, step| {
+                errors.add(&schema, &step.predicted, &step.oracle);
+                errors_by.entry(env.strategy()).or_default().add(
+                    &schema,
+                    &step.predicted,
+                    &step.oracle,
+                );
+            },
+        );
         steps += env.steps() as u64;
         let win = outcome.defenders_win();
         wins.push(win);
