@@ -283,7 +283,7 @@ pub fn eval(req: EvalRequest) -> Result<()> {
         }
         results.push(CheckpointResult {
             checkpoint: dir.display().to_string(),
-            model: format!("{} {teams}", model.variant),
+            model: model_label(&model, teams),
             plain,
             intervened,
         });
@@ -317,6 +317,20 @@ pub fn eval(req: EvalRequest) -> Result<()> {
         std::fs::write(p, &md).with_context(|| format!("writing {}", p.display()))?;
     }
     Ok(())
+}
+
+/// How a model is named in evaluation tables: "hard 2v2", or for an ablation its concepts and
+/// residual width, "custom 2v2 (range, target; residual 0)".
+fn model_label(model: &ModelConfig, teams: Teams) -> String {
+    if model.variant != "custom" {
+        return format!("{} {teams}", model.variant);
+    }
+    let concepts: Vec<&str> = model.concepts.iter().map(|c| c.name()).collect();
+    format!(
+        "custom {teams} ({}; residual {})",
+        concepts.join(", "),
+        model.residual
+    )
 }
 
 fn markdown(out: &EvalOutput) -> String {
@@ -375,4 +389,21 @@ fn markdown(out: &EvalOutput) -> String {
     }
     s.push_str("\nConcept errors are of the predicted concepts: 1 - accuracy for Range, Strategy, Target; mean squared error for Orientation (radians) and Position (scaled).\n");
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ablations_are_labelled_by_their_concepts() {
+        let teams = Teams::equal(2);
+        let hard = ModelConfig::variant(Variant::Hard, 28, 2);
+        assert_eq!(model_label(&hard, teams), "hard 2v2");
+        let ablation = ModelConfig::custom(&[Concept::Target, Concept::Range], 0, 28, 2);
+        assert_eq!(
+            model_label(&ablation, teams),
+            "custom 2v2 (range, target; residual 0)"
+        );
+    }
 }
