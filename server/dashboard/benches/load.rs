@@ -57,13 +57,7 @@ async fn run(counts: Vec<usize>, seconds: f64) {
         for _ in 0..n {
             let (url, frames, stop) = (url.clone(), frames.clone(), stop.clone());
             tasks.push(tokio::spawn(async move {
-                let mut c = Client::connect(&url).await.unwrap();
-                c.send(&json!({"type": "new_episode", "model": "hard-5v5"}))
-                    .await
-                    .unwrap();
-                c.send(&json!({"type": "control", "action": "play", "speed": 10}))
-                    .await
-                    .unwrap();
+                let mut c = playing_client(&url).await;
                 while !stop.load(Ordering::Relaxed) {
                     let Ok(m) = c.recv(Duration::from_secs(5)).await else {
                         break;
@@ -113,8 +107,8 @@ async fn run(counts: Vec<usize>, seconds: f64) {
     server.shutdown().await;
 }
 
-/// Overrides Strategy back and forth while playing; the time to the first frame that shows it.
-async fn override_latencies(url: &str, seconds: f64) -> Vec<f64> {
+/// A client on a new 5v5 hard episode, playing at 10 steps/s.
+async fn playing_client(url: &str) -> Client {
     let mut c = Client::connect(url).await.unwrap();
     c.send(&json!({"type": "new_episode", "model": "hard-5v5"}))
         .await
@@ -122,6 +116,12 @@ async fn override_latencies(url: &str, seconds: f64) -> Vec<f64> {
     c.send(&json!({"type": "control", "action": "play", "speed": 10}))
         .await
         .unwrap();
+    c
+}
+
+/// Overrides Strategy back and forth while playing; the time to the first frame that shows it.
+async fn override_latencies(url: &str, seconds: f64) -> Vec<f64> {
+    let mut c = playing_client(url).await;
     let mut out = Vec::new();
     let end = Instant::now() + Duration::from_secs_f64(seconds);
     let values = ["left", "right"];

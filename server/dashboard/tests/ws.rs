@@ -64,6 +64,13 @@ async fn step(c: &mut Client) -> Value {
         .unwrap()
 }
 
+/// The twin pane's frame of the step just taken (it follows the main pane's).
+async fn twin_frame(c: &mut Client) -> Value {
+    c.recv_until(T, |m| m["type"] == "frame" && m["pane"] == "twin")
+        .await
+        .unwrap()
+}
+
 fn group<'a>(episode: &'a Value, concept: &str, opponent: Option<usize>) -> &'a Value {
     episode["schema"]["groups"]
         .as_array()
@@ -126,17 +133,8 @@ async fn a_strategy_override_reaches_the_concept_layer_by_the_next_frame_and_cha
         .unwrap();
     let o = c.recv_type("overrides", T).await.unwrap();
     assert_eq!(o["overrides"][0]["value"], "random");
-    c.send(&json!({"type": "control", "action": "step"}))
-        .await
-        .unwrap();
-    let main = c
-        .recv_until(T, |m| m["type"] == "frame" && m["pane"] == "main")
-        .await
-        .unwrap();
-    let twin = c
-        .recv_until(T, |m| m["type"] == "frame" && m["pane"] == "twin")
-        .await
-        .unwrap();
+    let main = step(&mut c).await;
+    let twin = twin_frame(&mut c).await;
     assert_eq!(nodes(&main, 0, "applied", &g), [0.0, 0.0, 1.0]);
     assert_eq!(
         main["defenders"][0]["overridden"][g["offset"].as_u64().unwrap() as usize],
@@ -180,10 +178,7 @@ async fn forcing_range_for_all_defenders_raises_the_tag_probability() {
         c.recv_type("overrides", T).await.unwrap();
     }
     let main = step(&mut c).await;
-    let twin = c
-        .recv_until(T, |m| m["type"] == "frame" && m["pane"] == "twin")
-        .await
-        .unwrap();
+    let twin = twin_frame(&mut c).await;
     let tag = hello["actions"]
         .as_array()
         .unwrap()
@@ -261,17 +256,8 @@ async fn twins_without_overrides_stay_identical() {
     c.send(&json!({"type": "fork"})).await.unwrap();
     assert_eq!(c.recv_type("forked", T).await.unwrap()["step"], 1);
     for _ in 0..15 {
-        c.send(&json!({"type": "control", "action": "step"}))
-            .await
-            .unwrap();
-        let main = c
-            .recv_until(T, |m| m["type"] == "frame" && m["pane"] == "main")
-            .await
-            .unwrap();
-        let twin = c
-            .recv_until(T, |m| m["type"] == "frame" && m["pane"] == "twin")
-            .await
-            .unwrap();
+        let main = step(&mut c).await;
+        let twin = twin_frame(&mut c).await;
         assert_eq!(main["agents"], twin["agents"]);
         assert_eq!(main["defenders"], twin["defenders"]);
         assert!(main["twin"]["diverged_at"].is_null());

@@ -231,22 +231,25 @@ fn intervening_on_every_concept_of_a_hard_model_cuts_off_the_observation() {
         mask: Tensor::ones([rows, 13], &device),
         values: t2(forced, [rows, 13], &device),
     };
-    let run = |seed: u64| {
+    let run = |seed: u64, iv: Option<&Intervention>| {
         device.seed(seed);
-        let out = p.forward(
+        p.forward(
             random_obs(2, 3, 28, &device),
             Tensor::zeros([2, 3], &device),
             p.initial_state(2, &device),
-            Some(&iv),
-        );
+            iv,
+        )
+    };
+    let forced_run = |seed: u64| {
+        let out = run(seed, Some(&iv));
         (
             values(out.logits),
             values(out.applied.unwrap()),
             values(out.concepts.unwrap()),
         )
     };
-    let (la, aa, ca) = run(1);
-    let (lb, ab, cb) = run(2);
+    let (la, aa, ca) = forced_run(1);
+    let (lb, ab, cb) = forced_run(2);
     assert_eq!(aa, ab, "applied concepts are the forced ones");
     assert_ne!(ca, cb, "predictions still follow the observation");
     for (x, y) in la.iter().zip(&lb) {
@@ -256,26 +259,8 @@ fn intervening_on_every_concept_of_a_hard_model_cuts_off_the_observation() {
         );
     }
     // Without the intervention they differ.
-    device.seed(1);
-    let a = values(
-        p.forward(
-            random_obs(2, 3, 28, &device),
-            Tensor::zeros([2, 3], &device),
-            p.initial_state(2, &device),
-            None,
-        )
-        .logits,
-    );
-    device.seed(2);
-    let b = values(
-        p.forward(
-            random_obs(2, 3, 28, &device),
-            Tensor::zeros([2, 3], &device),
-            p.initial_state(2, &device),
-            None,
-        )
-        .logits,
-    );
+    let a = values(run(1, None).logits);
+    let b = values(run(2, None).logits);
     assert_ne!(a, b);
 }
 
