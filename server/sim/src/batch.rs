@@ -20,6 +20,7 @@ pub struct BatchEnv {
     concept_len: usize,
     obs: Vec<f32>,
     concepts: Vec<f32>,
+    concept_masks: Vec<f32>,
     rewards: Vec<f32>,
     alive: Vec<bool>,
     dones: Vec<bool>,
@@ -47,6 +48,7 @@ impl BatchEnv {
             concept_len,
             obs: vec![0.0; rows * obs_len],
             concepts: vec![0.0; rows * concept_len],
+            concept_masks: vec![0.0; rows * concept_len],
             rewards: vec![0.0; rows],
             alive: vec![true; rows],
             dones: vec![false; n_envs],
@@ -101,10 +103,9 @@ impl BatchEnv {
                 d,
                 &mut self.obs[row * self.obs_len..(row + 1) * self.obs_len],
             );
-            env.write_concepts(
-                d,
-                &mut self.concepts[row * self.concept_len..(row + 1) * self.concept_len],
-            );
+            let span = row * self.concept_len..(row + 1) * self.concept_len;
+            env.write_concepts(d, &mut self.concepts[span.clone()]);
+            env.write_concept_mask(d, &mut self.concept_masks[span]);
             self.alive[row] = env.bodies()[d].alive;
         }
     }
@@ -142,6 +143,12 @@ impl BatchEnv {
     /// Current oracle concepts in the full layout, `[n_envs * n_defenders, concept_len]`.
     pub fn concepts(&self) -> &[f32] {
         &self.concepts
+    }
+
+    /// Where the current oracle concepts carry information (1) or are a tagged agent's constant
+    /// (0), in the full layout, `[n_envs * n_defenders, concept_len]` ([`Env::write_concept_mask`]).
+    pub fn concept_masks(&self) -> &[f32] {
+        &self.concept_masks
     }
 
     /// Each defender's reward for the last step, `[n_envs * n_defenders]`.

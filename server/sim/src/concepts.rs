@@ -308,6 +308,118 @@ impl ConceptSchema {
     }
 }
 
+/// How the oracle intervenes on the concept groups it is given (paper Section 6).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OracleMode {
+    /// The paper's protocol: the oracle "sets the correct concept value when a concept is
+    /// incorrectly predicted". A discrete group is corrected where its argmax differs from the
+    /// truth; a continuous concept where its error exceeds [`OracleTolerance`]. Correct
+    /// predictions are left as the model made them (soft probabilities included).
+    #[default]
+    Corrective,
+    /// Every chosen group is set to the truth at every step, correct predictions included.
+    Overwrite,
+}
+
+impl OracleMode {
+    /// Both modes.
+    pub const ALL: [OracleMode; 2] = [OracleMode::Corrective, OracleMode::Overwrite];
+
+    /// Command-line and wire name.
+    pub fn name(self) -> &'static str {
+        match self {
+            OracleMode::Corrective => "corrective",
+            OracleMode::Overwrite => "overwrite",
+        }
+    }
+}
+
+impl FromStr for OracleMode {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        Self::ALL
+            .into_iter()
+            .find(|m| m.name() == s)
+            .ok_or_else(|| format!("unknown oracle mode `{s}` (expected corrective or overwrite)"))
+    }
+}
+
+impl fmt::Display for OracleMode {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// When the corrective oracle counts a continuous concept as mispredicted (this project's choice;
+/// the paper gives none).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct OracleTolerance {
+    /// Orientation: radians. pi/10 is half the tag cone's half-angle (pi/5): within it, an
+    /// opponent the model believes dead ahead is still inside the cone.
+    pub orientation: f32,
+    /// Position: scaled units (1 = half the arena diagonal, 1.28 map units). 0.1 is 0.128 map
+    /// units, about one agent diameter and a third.
+    pub position: f32,
+}
+
+impl Default for OracleTolerance {
+    fn default() -> Self {
+        Self {
+            orientation: std::f32::consts::PI / 10.0,
+            position: 0.1,
+        }
+    }
+}
+
+impl ConceptSchema {
+    /// The oracle's node mask for one row (1 = replace by the truth): the groups of `concepts`,
+    /// all of them in [`OracleMode::Overwrite`], only the mispredicted ones in
+    /// [`OracleMode::Corrective`]. `predicted`, `oracle` and `out` are in this layout.
+    pub fn oracle_mask(
+        &self,
+        mode: OracleMode,
+        concepts: &[Concept],
+        tolerance: OracleTolerance,
+        predicted: &[f32],
+        oracle: &[f32],
+        out: &mut [f32],
+    ) {
+        debug_assert_eq!(out.len(), self.len());
+        out.fill(0.0);
+        for g in self.groups.iter().filter(|g| concepts.contains(&g.concept)) {
+            let span = g.offset..g.offset + g.len;
+            let wrong = match (mode, g.kind) {
+                (OracleMode::Overwrite, _) => true,
+                (OracleMode::Corrective, ConceptKind::Discrete) => {
+                    argmax(&predicted[span.clone()]) != argmax(&oracle[span.clone()])
+                }
+                (OracleMode::Corrective, ConceptKind::Continuous) => {
+                    let tol = match g.concept {
+                        Concept::Orientation => tolerance.orientation,
+                        _ => tolerance.position,
+                    };
+                    (predicted[g.offset] - oracle[g.offset]).abs() > tol
+                }
+            };
+            if wrong {
+                out[span].fill(1.0);
+            }
+        }
+    }
+}
+
+/// Index of the largest value (the first on ties).
+pub fn argmax(xs: &[f32]) -> usize {
+    let mut best = 0;
+    for (i, &x) in xs.iter().enumerate() {
+        if x > xs[best] {
+            best = i;
+        }
+    }
+    best
+}
+
 /// The oracle's concept values for one defender, in physical units (the true state).
 #[derive(Clone, Debug, PartialEq)]
 pub struct ConceptValues<'a> {

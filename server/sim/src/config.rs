@@ -110,17 +110,25 @@ pub struct SpawnConfig {
     pub min_gap: f32,
 }
 
-/// Scripted attackers (paper Section 5.1; routes and noise are this project's design, as no public
-/// code exists: see `fortattack-reference.md` section 12).
+/// Scripted attackers (paper Section 5.1, game.md section 4; routes, skills and noise are this
+/// project's design, as no public code exists: see `fortattack-reference.md` section 12).
+///
+/// Every attacker is a threat: it commits towards the fort from its spawn (it spawns facing its
+/// route's first waypoint, so there is no long turn into a lane), turns on and tags a defender in
+/// its range with its own skill, and evades a defender that faces it within range. Ranges of the
+/// form `[low, high]` are drawn per attacker at reset, uniformly.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct AttackerConfig {
-    /// `left` / `right`: |x| of the lane along the side wall, per attacker.
-    pub lane_x: [f32; 2],
-    /// y of the first lane waypoint (low on the side).
-    pub lane_low_y: [f32; 2],
-    /// y of the second lane waypoint (high on the side).
-    pub lane_high_y: [f32; 2],
+    /// The attackers' own thrust for `forward` and `backward` (terminal speed
+    /// `thrust * dt / damping`); the defenders' is `actions.forward_thrust`.
+    pub forward_thrust: f32,
+    /// The attackers' own radians per rotation step.
+    pub rotation_step: f32,
+    /// `left` / `right`: |x| of the side waypoint, on the strategy's side.
+    pub side_x: [f32; 2],
+    /// y of the side waypoint.
+    pub side_y: [f32; 2],
     /// |x| of the approach waypoint near the fort, on the strategy's side.
     pub approach_x: [f32; 2],
     /// y of the approach waypoint.
@@ -133,14 +141,31 @@ pub struct AttackerConfig {
     pub random_area_y: [f32; 2],
     /// A waypoint counts as reached within this distance.
     pub waypoint_radius: f32,
-    /// The attacker drives forward once its bearing to the waypoint is below this, else turns.
+    /// The attacker drives forward once its bearing to its goal is below this, else turns.
     pub turn_tolerance: f32,
     /// Per-attacker probability of a uniformly random action each step, for `left` / `right`.
     pub action_noise: [f32; 2],
     /// Per-attacker probability of a uniformly random action each step, for `random`.
     pub random_action_noise: [f32; 2],
-    /// Per-attacker probability of tagging, each step a defender is taggable.
+    /// A defender closer than this is engaged: the attacker may turn on it (aim) or tag it.
+    pub engage_range: f32,
+    /// Only a defender within this bearing of the attacker's heading is aimed at (radians): an
+    /// attacker does not turn round for a defender behind it.
+    pub engage_half_angle: f32,
+    /// Per-attacker probability, each step a defender is engaged, of turning on it instead of
+    /// following the route (aiming skill).
+    pub aim_skill: [f32; 2],
+    /// Per-attacker probability of tagging, each step a defender is taggable (tagging skill).
     pub tag_probability: [f32; 2],
+    /// Per-attacker probability, each step a defender faces it (within `evade_half_angle` of the
+    /// defender's heading and `evade_range`), of evading: steering across that defender's line of
+    /// fire, away from its heading, while advancing. The zone is wider than the tag cone, so that
+    /// an attacker can dodge before it can be tagged.
+    pub evade_probability: [f32; 2],
+    /// Distance within which a facing defender is evaded.
+    pub evade_range: f32,
+    /// Bearing from a defender's heading within which it counts as facing the attacker (radians).
+    pub evade_half_angle: f32,
 }
 
 /// Reward magnitudes: R = -R_ori - R_miss - R_tagged - R_lose + R_tag + R_win (paper appendix B,
@@ -149,7 +174,9 @@ pub struct AttackerConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RewardConfig {
-    /// Per step, times |bearing to the Target| / pi, while the defender and its Target are alive.
+    /// Per step, times |bearing to the nearest alive opponent| / pi, while the defender is alive
+    /// (not the oracle's Target, which would teach every model the Target concept through the
+    /// reward; game.md section 5).
     pub orientation: f32,
     /// Per tag that hits nobody.
     pub miss: f32,
@@ -171,6 +198,49 @@ pub struct ObservationConfig {
     pub position_scale: f32,
     /// Scale of velocities (own and relative).
     pub velocity_scale: f32,
+    /// Frame the observations are expressed in (see [`ObservationFrame`]).
+    pub frame: ObservationFrame,
+}
+
+/// The frame of the per-defender observations (game.md section 6).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ObservationFrame {
+    /// Relative positions and velocities rotated into the defender's heading, relative headings
+    /// as cos/sin (this project's first frame).
+    #[default]
+    Egocentric,
+    /// FortAttack's world frame: absolute positions, velocities, heading as cos/sin, alive.
+    World,
+}
+
+impl ObservationFrame {
+    /// Both frames.
+    pub const ALL: [ObservationFrame; 2] = [ObservationFrame::Egocentric, ObservationFrame::World];
+
+    /// Command-line and config name.
+    pub fn name(self) -> &'static str {
+        match self {
+            ObservationFrame::Egocentric => "egocentric",
+            ObservationFrame::World => "world",
+        }
+    }
+}
+
+impl std::str::FromStr for ObservationFrame {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        Self::ALL
+            .into_iter()
+            .find(|f| f.name() == s)
+            .ok_or_else(|| format!("unknown observation frame `{s}` (expected egocentric or world)"))
+    }
+}
+
+impl fmt::Display for ObservationFrame {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
 }
 
 /// Continuous concept scaling.
@@ -182,25 +252,81 @@ pub struct ConceptConfig {
     pub position_max_distance: f32,
 }
 
-/// The `real` profile's shifts (game.md section 11). Zero / false in `sim`.
+/// The shifts that stand in for the paper's robots (game.md section 11): four Khepera IV robots on
+/// a 6' x 6' field, their poses from motion capture "converted into the model's expected
+/// observation format".
+///
+/// Every magnitude below is the shift at `severity` 1; `severity` scales all of them linearly
+/// (0 = `sim`, exactly; 1 = `real`; up to 2). The `sim` and `real` profiles differ only in
+/// `severity`. Each shift is a physically plausible difference, documented at its field.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RealityConfig {
+    /// How far from the simulation the world is: 0 = `sim`, 1 = `real`, at most 2.
+    pub severity: f32,
+    /// Fraction of thrust (so of top speed and acceleration) lost, for every agent: a Khepera IV
+    /// tops out at 0.81 m/s, about 0.89 arena units/s on a 6' field mapped to the arena's 2 units,
+    /// against the simulation's 1.2.
+    pub speed_loss: f32,
+    /// Standard deviation of each robot's own constant error on its rotation step (wheel diameter
+    /// and wheel base calibration), drawn at reset.
+    pub turn_rate_error: f32,
     /// Standard deviation of the multiplicative noise on each step's thrust and rotation.
     pub actuation_noise: f32,
-    /// Steps between choosing an action and its execution (0 = none); the first steps run `noop`.
+    /// Largest fraction of a step's thrust lost to wheel slip (drawn uniformly each step).
+    pub slip: f32,
+    /// Steps between choosing an action and its execution (radio and motor controller), rounded
+    /// after scaling; the first steps run `noop`.
     pub action_latency: u32,
     /// Standard deviation of the observed position (motion capture), map units.
     pub pose_noise_position: f32,
     /// Standard deviation of the observed heading, radians.
     pub pose_noise_heading: f32,
-    /// Observed velocities are finite differences of observed poses instead of the true ones.
+    /// Observed velocities are finite differences of consecutive observed poses at the capture
+    /// rate (one pose per step) instead of the true ones (on when `severity` > 0).
     pub velocity_from_poses: bool,
-    /// Tagged agents drive off the arena to the nearest side wall, an obstacle while they do.
+    /// Offset of every observed heading, radians: the motion-capture rigid body's yaw zero is
+    /// defined along the robot's left axis (a quarter turn, pi/2) instead of its forward axis,
+    /// a heading-convention mismatch in the pose conversion.
+    pub heading_offset: f32,
+    /// Observed positions, per axis, are the true ones stretched about the arena's centre by these
+    /// factors: the square 6' x 6' field is normalised by one side length, while the arena is
+    /// 2.0 x 1.6, so y distances come out stretched by 2.0 / 1.6 = 1.25.
+    pub field_stretch: [f32; 2],
+    /// Tagged agents drive off the arena to the nearest side wall, an obstacle while they do (on
+    /// when `severity` > 0), as the paper's tagged robots were driven out of play.
     pub tagged_drive_off: bool,
     /// Speed at which tagged agents drive off.
     pub drive_off_speed: f32,
 }
+
+impl RealityConfig {
+    /// `severity` times `x`.
+    pub fn scaled(&self, x: f32) -> f32 {
+        self.severity * x
+    }
+
+    /// Whether any shift is in force.
+    pub fn active(&self) -> bool {
+        self.severity > 0.0
+    }
+
+    /// The action latency in force, in steps.
+    pub fn latency_steps(&self) -> usize {
+        (self.severity * self.action_latency as f32).round() as usize
+    }
+
+    /// The per-axis stretch of observed positions in force.
+    pub fn stretch(&self) -> [f32; 2] {
+        [
+            1.0 + self.severity * (self.field_stretch[0] - 1.0),
+            1.0 + self.severity * (self.field_stretch[1] - 1.0),
+        ]
+    }
+}
+
+/// Largest `reality.severity`.
+pub const MAX_SEVERITY: f32 = 2.0;
 
 /// A config that was refused: the field (dotted path) and why.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -258,27 +384,34 @@ impl GameConfig {
                 half_angle: std::f32::consts::PI / 5.0,
             },
             spawn: SpawnConfig {
-                attacker_x: [-1.0, 1.0],
-                attacker_y: [-0.8, -0.64],
+                attacker_x: [-0.95, 0.95],
+                attacker_y: [-0.75, -0.1],
                 defender_half_width: 0.06,
                 defender_slot: 0.15,
                 defender_y: [0.64, 0.75],
                 min_gap: 0.01,
             },
             attackers: AttackerConfig {
-                lane_x: [0.6, 0.85],
-                lane_low_y: [-0.45, -0.15],
-                lane_high_y: [0.15, 0.45],
-                approach_x: [0.15, 0.4],
-                approach_y: [0.55, 0.7],
+                forward_thrust: 4.0,
+                rotation_step: 0.25,
+                side_x: [0.45, 0.8],
+                side_y: [-0.1, 0.3],
+                approach_x: [0.15, 0.35],
+                approach_y: [0.5, 0.65],
                 random_waypoints: 2,
                 random_area_x: [-0.9, 0.9],
-                random_area_y: [-0.6, 0.45],
+                random_area_y: [-0.5, 0.45],
                 waypoint_radius: 0.12,
                 turn_tolerance: 0.25,
-                action_noise: [0.05, 0.15],
-                random_action_noise: [0.2, 0.4],
-                tag_probability: [0.2, 0.4],
+                action_noise: [0.0, 0.1],
+                random_action_noise: [0.15, 0.3],
+                engage_range: 1.1,
+                engage_half_angle: 1.2,
+                aim_skill: [0.6, 1.0],
+                tag_probability: [0.7, 1.0],
+                evade_probability: [0.3, 0.8],
+                evade_range: 1.1,
+                evade_half_angle: 0.9,
             },
             rewards: RewardConfig {
                 orientation: 0.01,
@@ -291,41 +424,55 @@ impl GameConfig {
             observation: ObservationConfig {
                 position_scale: 2.0,
                 velocity_scale: 2.4,
+                frame: ObservationFrame::Egocentric,
             },
             concepts: ConceptConfig {
                 position_max_distance: 2.561_25,
             },
             reality: RealityConfig {
-                actuation_noise: 0.0,
-                action_latency: 0,
-                pose_noise_position: 0.0,
-                pose_noise_heading: 0.0,
-                velocity_from_poses: false,
-                tagged_drive_off: false,
+                severity: 0.0,
+                speed_loss: 0.25,
+                turn_rate_error: 0.2,
+                actuation_noise: 0.15,
+                slip: 0.2,
+                action_latency: 1,
+                pose_noise_position: 0.01,
+                pose_noise_heading: 0.03,
+                velocity_from_poses: true,
+                heading_offset: std::f32::consts::FRAC_PI_2,
+                field_stretch: [1.0, 1.25],
+                tagged_drive_off: true,
                 drive_off_speed: 0.6,
             },
         }
     }
 
-    /// The shifted stand-in for the paper's robots (game.md section 11): slower acceleration and
-    /// turning, actuation noise, one step of latency, noisy poses with finite-difference
-    /// velocities, and tagged agents that drive off as temporary obstacles. Never trained on.
+    /// The shifted stand-in for the paper's robots (game.md section 11): the `sim` rules at
+    /// `reality.severity` 1 (see [`RealityConfig`] for each shift). Never trained on.
     pub fn real() -> Self {
-        let mut c = Self::sim();
-        c.profile = "real".into();
-        c.actions.forward_thrust = 2.2;
-        c.actions.backward_thrust = 2.2;
-        c.actions.rotation_step = 0.13;
-        c.reality = RealityConfig {
-            actuation_noise: 0.2,
-            action_latency: 1,
-            pose_noise_position: 0.01,
-            pose_noise_heading: 0.03,
-            velocity_from_poses: true,
-            tagged_drive_off: true,
-            drive_off_speed: 0.6,
-        };
-        c
+        Self::sim().with_severity(1.0)
+    }
+
+    /// The same rules at another severity (0 = `sim`, 1 = `real`, up to 2); the profile name
+    /// becomes `sim` at 0, `real` at 1, and `real@S` otherwise. Validate before use.
+    pub fn with_severity(mut self, severity: f32) -> Self {
+        self.reality.severity = severity;
+        if self.profile == "sim" || self.profile == "real" || self.profile.starts_with("real@") {
+            self.profile = if severity == 0.0 {
+                "sim".into()
+            } else if severity == 1.0 {
+                "real".into()
+            } else {
+                format!("real@{severity}")
+            };
+        }
+        self
+    }
+
+    /// The same rules with observations in `frame`.
+    pub fn with_frame(mut self, frame: ObservationFrame) -> Self {
+        self.observation.frame = frame;
+        self
     }
 
     /// A built-in profile by name.
@@ -463,8 +610,15 @@ impl GameConfig {
         v.non_negative("spawn.min_gap", s.min_gap);
 
         let t = &self.attackers;
+        v.non_negative("attackers.forward_thrust", t.forward_thrust);
+        v.within(
+            "attackers.rotation_step",
+            t.rotation_step,
+            0.0,
+            std::f32::consts::PI,
+        );
         for (name, r) in [
-            ("attackers.lane_x", t.lane_x),
+            ("attackers.side_x", t.side_x),
             ("attackers.approach_x", t.approach_x),
             ("attackers.random_area_x", t.random_area_x),
         ] {
@@ -477,13 +631,23 @@ impl GameConfig {
             );
         }
         for (name, r) in [
-            ("attackers.lane_low_y", t.lane_low_y),
-            ("attackers.lane_high_y", t.lane_high_y),
+            ("attackers.side_y", t.side_y),
             ("attackers.approach_y", t.approach_y),
             ("attackers.random_area_y", t.random_area_y),
         ] {
             v.range_inside(name, r, w.y_bounds);
         }
+        v.check(
+            "attackers.random_waypoints",
+            t.random_waypoints as usize <= crate::attackers::MAX_WAYPOINTS,
+            || {
+                format!(
+                    "must be at most {} (got {})",
+                    crate::attackers::MAX_WAYPOINTS,
+                    t.random_waypoints
+                )
+            },
+        );
         v.positive("attackers.waypoint_radius", t.waypoint_radius);
         v.within(
             "attackers.turn_tolerance",
@@ -493,7 +657,23 @@ impl GameConfig {
         );
         v.probability_range("attackers.action_noise", t.action_noise);
         v.probability_range("attackers.random_action_noise", t.random_action_noise);
+        v.non_negative("attackers.engage_range", t.engage_range);
+        v.within(
+            "attackers.engage_half_angle",
+            t.engage_half_angle,
+            0.0,
+            std::f32::consts::PI,
+        );
+        v.probability_range("attackers.aim_skill", t.aim_skill);
         v.probability_range("attackers.tag_probability", t.tag_probability);
+        v.probability_range("attackers.evade_probability", t.evade_probability);
+        v.non_negative("attackers.evade_range", t.evade_range);
+        v.within(
+            "attackers.evade_half_angle",
+            t.evade_half_angle,
+            0.0,
+            std::f32::consts::PI,
+        );
 
         let r = &self.rewards;
         for (name, x) in [
@@ -520,12 +700,25 @@ impl GameConfig {
         );
 
         let q = &self.reality;
-        v.non_negative("reality.actuation_noise", q.actuation_noise);
-        v.check("reality.action_latency", q.action_latency <= 10, || {
-            "must be at most 10 steps".into()
+        v.within("reality.severity", q.severity, 0.0, MAX_SEVERITY);
+        v.within("reality.speed_loss", q.speed_loss, 0.0, 0.45);
+        v.within("reality.turn_rate_error", q.turn_rate_error, 0.0, 0.5);
+        v.within("reality.actuation_noise", q.actuation_noise, 0.0, 0.5);
+        v.within("reality.slip", q.slip, 0.0, 0.45);
+        v.check("reality.action_latency", q.action_latency <= 5, || {
+            "must be at most 5 steps (10 at severity 2)".into()
         });
-        v.non_negative("reality.pose_noise_position", q.pose_noise_position);
-        v.non_negative("reality.pose_noise_heading", q.pose_noise_heading);
+        v.within("reality.pose_noise_position", q.pose_noise_position, 0.0, 0.1);
+        v.within("reality.pose_noise_heading", q.pose_noise_heading, 0.0, 0.5);
+        v.within(
+            "reality.heading_offset",
+            q.heading_offset,
+            -std::f32::consts::PI,
+            std::f32::consts::PI,
+        );
+        for k in 0..2 {
+            v.within("reality.field_stretch", q.field_stretch[k], 0.5, 2.0);
+        }
         v.positive("reality.drive_off_speed", q.drive_off_speed);
         v.finish()
     }
@@ -676,6 +869,20 @@ mod tests {
             (
                 r#"{"reality": {"action_latency": 99}}"#,
                 "reality.action_latency",
+            ),
+            (r#"{"reality": {"severity": 2.5}}"#, "reality.severity"),
+            (r#"{"reality": {"severity": -0.1}}"#, "reality.severity"),
+            (
+                r#"{"attackers": {"aim_skill": [0.5, 1.2]}}"#,
+                "attackers.aim_skill",
+            ),
+            (
+                r#"{"attackers": {"random_waypoints": 9}}"#,
+                "attackers.random_waypoints",
+            ),
+            (
+                r#"{"observation": {"frame": "polar"}}"#,
+                "observation.frame",
             ),
         ] {
             let e = GameConfig::from_json_str(doc).unwrap_err();

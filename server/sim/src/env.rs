@@ -5,6 +5,8 @@
 //! Agents are indexed defenders first (`0..n_defenders`), then attackers. One step:
 //! 1. actions are chosen: the defenders' are given, the attackers' come from their scripts;
 //! 2. with latency (`real`), the action executed is the one chosen `action_latency` steps earlier;
+//!    reality's dynamics shifts (speed loss, each robot's turn-rate error, actuation noise, slip)
+//!    scale the thrust and rotation each action gives;
 //! 3. tags resolve simultaneously on the pre-motion state: each tagger removes the nearest
 //!    taggable opponent, so two agents can tag each other;
 //! 4. forces (thrust along the heading, contact springs between bodies), then integration
@@ -12,13 +14,15 @@
 //!    arena and its outward velocity removed (a hard wall, so "agents stay in the arena" holds
 //!    exactly; FortAttack's walls are soft springs);
 //! 5. the episode-end check: fort reached, then all attackers tagged, then the step limit;
-//! 6. the oracle concepts, rewards and observed poses of the new state.
+//! 6. the oracle concepts, rewards and observed poses of the new state (with reality's pose
+//!    pipeline: motion-capture noise, a heading offset, the field's stretch, finite-difference
+//!    velocities).
 //!
 //! Nothing allocates after [`Env::new`]: every buffer is sized for the team sizes there.
 
-use crate::attackers::AttackerScript;
-use crate::concepts::ConceptValues;
-use crate::config::{ConfigError, GameConfig};
+use crate::attackers::{AttackerScript, Threats, DRAWS_PER_STEP};
+use crate::concepts::{Concept, ConceptValues};
+use crate::config::{ConfigError, GameConfig, ObservationFrame};
 use crate::rng::{derive_seed, Rng};
 use crate::types::{Action, Outcome, Strategy, StrategyChoice, TagEvent, Teams};
 use serde::Serialize;
@@ -73,7 +77,7 @@ impl Body {
 /// A defender's reward for one step, term by term (paper appendix B), signed as they enter R.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
 pub struct RewardTerms {
-    /// -R_ori: not facing the Target.
+    /// -R_ori: not facing the nearest alive opponent.
     pub orientation: f32,
     /// -R_miss: a tag that hit nobody.
     pub miss: f32,
@@ -130,6 +134,10 @@ pub struct Env {
     bearing: Vec<f32>,
     position: Vec<f32>,
     targets: Vec<usize>,
+    /// Per defender, the nearest alive opponent (`usize::MAX` when none), for R_ori.
+    nearest: Vec<usize>,
+    /// Per agent, its constant rotation gain (reality's turn-rate error), drawn at reset.
+    turn_gain: Vec<f32>,
     rewards: Vec<RewardTerms>,
     seen: Vec<SeenPose>,
     /// Observations come from `seen` (noisy poses or finite differences) rather than the bodies.
@@ -169,7 +177,7 @@ impl Env {
             noise_rng: Rng::new(0),
             chosen: vec![Action::Noop; n],
             executed: vec![Action::Noop; n],
-            pending: vec![Action::Noop; cfg.reality.action_latency as usize * n],
+            pending: vec![Action::Noop; cfg.reality.latency_steps() * n],
             pending_row: 0,
             tags: vec![TagEvent::None; n],
             tagged_now: vec![false; n],
@@ -179,11 +187,11 @@ impl Env {
             bearing: vec![0.0; pairs],
             position: vec![0.0; pairs],
             targets: vec![0; teams.defenders],
+            nearest: vec![usize::MAX; teams.defenders],
+            turn_gain: vec![1.0; n],
             rewards: vec![RewardTerms::default(); teams.defenders],
             seen: vec![SeenPose::default(); n],
-            sensed: cfg.reality.pose_noise_position > 0.0
-                || cfg.reality.pose_noise_heading > 0.0
-                || cfg.reality.velocity_from_poses,
+            sensed: cfg.reality.active(),
             tag_rule: TagRule {
                 range: cfg.tagging.range,
                 cos_half_angle: cfg.tagging.half_angle.cos(),
@@ -207,8 +215,22 @@ impl Env {
         self.steps = 0;
         self.outcome = None;
         self.spawn(&mut spawn_rng);
-        for script in &mut self.scripts {
+        let nd = self.teams.defenders;
+        let fort = self.cfg.world.fort_center;
+        for (j, script) in self.scripts.iter_mut().enumerate() {
             *script = AttackerScript::sample(self.strategy, &self.cfg.attackers, &mut spawn_rng);
+            let b = &mut self.bodies[nd + j];
+            b.set_heading(script.initial_heading(b.pos, fort));
+        }
+        // Reality: each robot's own rotation error, from the noise stream (none in `sim`).
+        let q = &self.cfg.reality;
+        let sd = q.scaled(q.turn_rate_error);
+        for g in &mut self.turn_gain {
+            *g = if sd > 0.0 {
+                (1.0 + sd * self.noise_rng.normal()).max(0.2)
+            } else {
+                1.0
+            };
         }
         self.chosen.fill(Action::Noop);
         self.executed.fill(Action::Noop);
@@ -273,12 +295,12 @@ impl Env {
             let i = nd + j;
             let b = self.bodies[i];
             let fort = self.cfg.world.fort_center;
-            let (rule, bodies, teams) = (self.tag_rule, &self.bodies, self.teams);
+            let threats = self.threats(i);
             let a = self.scripts[j].act(
                 b.pos,
                 b.dir,
                 fort,
-                || rule.nearest(bodies, teams, i).is_some(),
+                &threats,
                 &self.cfg.attackers,
                 &mut self.attacker_rng,
             );
@@ -297,11 +319,49 @@ impl Env {
         }
         self.chosen.copy_from_slice(actions);
         // The attackers' stream advances as if they had chosen, so both paths stay in step.
-        for _ in 0..self.teams.attackers * 3 {
+        for _ in 0..self.teams.attackers * DRAWS_PER_STEP {
             self.attacker_rng.next_u64();
         }
         self.advance();
         self.outcome
+    }
+
+    /// What attacker `i` sees of the defenders (true state).
+    fn threats(&self, i: usize) -> Threats {
+        let me = &self.bodies[i];
+        if !me.alive {
+            return Threats::default();
+        }
+        let t = &self.cfg.attackers;
+        let cos_engage = t.engage_half_angle.cos();
+        let cos_evade = t.evade_half_angle.cos();
+        let mut out = Threats {
+            can_tag: self.tag_rule.nearest(&self.bodies, self.teams, i).is_some(),
+            ..Threats::default()
+        };
+        let (mut best_engaged, mut best_threat) = (f32::INFINITY, f32::INFINITY);
+        for d in &self.bodies[..self.teams.defenders] {
+            if !d.alive {
+                continue;
+            }
+            let r = relation(me, d);
+            let seen = relation(d, me);
+            let facing_me = seen.dist <= t.evade_range && seen.along >= seen.dist * cos_evade;
+            // A defender that is not facing this attacker is the better prey: rank it first.
+            let rank = r.dist + if facing_me { t.engage_range } else { 0.0 };
+            if r.dist <= t.engage_range && r.along >= r.dist * cos_engage && rank < best_engaged {
+                best_engaged = rank;
+                out.engaged = Some(d.pos);
+            }
+            // Evade a defender that faces this attacker while the attacker cannot face it back
+            // in time (it is outside the attacker's own engage cone); one it faces is duelled.
+            let in_my_cone = r.along >= r.dist * cos_engage;
+            if facing_me && !in_my_cone && r.dist < best_threat {
+                best_threat = r.dist;
+                out.threatened_by = Some((d.pos, d.dir));
+            }
+        }
+        out
     }
 
     fn advance(&mut self) {
@@ -313,7 +373,7 @@ impl Env {
             let row = &mut self.pending[self.pending_row * n..(self.pending_row + 1) * n];
             self.executed.copy_from_slice(row);
             row.copy_from_slice(&self.chosen);
-            self.pending_row = (self.pending_row + 1) % self.cfg.reality.action_latency as usize;
+            self.pending_row = (self.pending_row + 1) % self.cfg.reality.latency_steps();
         }
         for i in 0..n {
             if !self.bodies[i].alive {
@@ -348,7 +408,7 @@ impl Env {
                 self.tagged_now[t] = true;
             }
         }
-        let drive_off = self.cfg.reality.tagged_drive_off;
+        let drive_off = self.cfg.reality.tagged_drive_off && self.cfg.reality.active();
         for t in 0..n {
             if self.tagged_now[t] {
                 let exit = self.exit_direction(self.bodies[t].pos);
@@ -386,19 +446,33 @@ impl Env {
     fn move_bodies(&mut self) {
         let n = self.teams.total();
         let (w, act, q) = (&self.cfg.world, &self.cfg.actions, &self.cfg.reality);
-        let noisy = q.actuation_noise > 0.0;
+        let att = &self.cfg.attackers;
+        let nd = self.teams.defenders;
+        let noise = q.scaled(q.actuation_noise);
+        let slip = q.scaled(q.slip);
+        let keep_thrust = 1.0 - q.scaled(q.speed_loss);
         for i in 0..n {
             let b = &self.bodies[i];
+            let (fwd, back, rot) = if i < nd {
+                (act.forward_thrust, act.backward_thrust, act.rotation_step)
+            } else {
+                (att.forward_thrust, att.forward_thrust, att.rotation_step)
+            };
             let (mut thrust, mut turn) = match self.executed[i] {
-                Action::Forward => (act.forward_thrust, 0.0),
-                Action::Backward => (-act.backward_thrust, 0.0),
-                Action::RotateLeft => (0.0, act.rotation_step),
-                Action::RotateRight => (0.0, -act.rotation_step),
+                Action::Forward => (fwd, 0.0),
+                Action::Backward => (-back, 0.0),
+                Action::RotateLeft => (0.0, rot),
+                Action::RotateRight => (0.0, -rot),
                 Action::Noop | Action::Tag => (0.0, 0.0),
             };
-            if noisy {
-                thrust *= (1.0 + q.actuation_noise * self.noise_rng.normal()).max(0.0);
-                turn *= (1.0 + q.actuation_noise * self.noise_rng.normal()).max(0.0);
+            thrust *= keep_thrust;
+            turn *= self.turn_gain[i];
+            if noise > 0.0 {
+                thrust *= (1.0 + noise * self.noise_rng.normal()).max(0.0);
+                turn *= (1.0 + noise * self.noise_rng.normal()).max(0.0);
+            }
+            if slip > 0.0 {
+                thrust *= 1.0 - slip * self.noise_rng.unit();
             }
             if !b.alive {
                 (thrust, turn) = (0.0, 0.0);
@@ -523,6 +597,7 @@ impl Env {
                     self.position[k] = 1.0;
                 }
             }
+            self.nearest[d] = nearest.1;
             let target_gone = !self.bodies[nd + self.targets[d]].alive;
             if (fresh || target_gone) && nearest.1 != usize::MAX {
                 self.targets[d] = nearest.1;
@@ -535,10 +610,11 @@ impl Env {
         let r = &self.cfg.rewards;
         for d in 0..nd {
             let mut t = RewardTerms::default();
-            let target = self.targets[d];
-            // Judged on the pose the step produced: the defender turned (or not) towards its Target.
-            if self.bodies[d].alive && self.bodies[nd + target].alive {
-                t.orientation = -r.orientation * self.bearing[d * na + target].abs() / PI;
+            // Judged on the pose the step produced: the defender turned (or not) towards the
+            // nearest alive opponent (not the oracle's Target: game.md section 5).
+            let nearest = self.nearest[d];
+            if self.bodies[d].alive && nearest != usize::MAX {
+                t.orientation = -r.orientation * self.bearing[d * na + nearest].abs() / PI;
             }
             match self.tags[d] {
                 TagEvent::Miss => t.miss = -r.miss,
@@ -557,34 +633,48 @@ impl Env {
         }
     }
 
-    /// Samples the poses the defenders observe: the truth in `sim`, motion-capture noise and
-    /// finite-difference velocities in `real`.
+    /// Samples the poses the defenders observe: the truth in `sim`; in `real`, the motion-capture
+    /// pipeline: noisy poses, the heading offset, the field's stretch about the arena's centre, and
+    /// velocities finite-differenced from consecutive observed poses.
     fn observe_poses(&mut self, fresh: bool) {
         if !self.sensed {
             return;
         }
         let q = &self.cfg.reality;
-        let dt = self.cfg.world.dt;
-        let noisy = q.pose_noise_position > 0.0 || q.pose_noise_heading > 0.0;
+        let w = &self.cfg.world;
+        let dt = w.dt;
+        let (pn, hn) = (q.scaled(q.pose_noise_position), q.scaled(q.pose_noise_heading));
+        let offset = q.scaled(q.heading_offset);
+        let stretch = q.stretch();
+        let centre = [
+            0.5 * (w.x_bounds[0] + w.x_bounds[1]),
+            0.5 * (w.y_bounds[0] + w.y_bounds[1]),
+        ];
         for (b, s) in self.bodies.iter().zip(self.seen.iter_mut()) {
-            let (pos, dir) = if noisy {
-                let p = [
-                    b.pos[0] + q.pose_noise_position * self.noise_rng.normal(),
-                    b.pos[1] + q.pose_noise_position * self.noise_rng.normal(),
-                ];
-                let h = b.heading + q.pose_noise_heading * self.noise_rng.normal();
-                (p, [h.cos(), h.sin()])
-            } else {
-                (b.pos, b.dir)
-            };
+            let mut p = [
+                centre[0] + (b.pos[0] - centre[0]) * stretch[0],
+                centre[1] + (b.pos[1] - centre[1]) * stretch[1],
+            ];
+            let mut h = b.heading + offset;
+            if pn > 0.0 {
+                p[0] += pn * self.noise_rng.normal();
+                p[1] += pn * self.noise_rng.normal();
+            }
+            if hn > 0.0 {
+                h += hn * self.noise_rng.normal();
+            }
             let vel = if !q.velocity_from_poses {
-                b.vel
+                [b.vel[0] * stretch[0], b.vel[1] * stretch[1]]
             } else if fresh {
                 [0.0; 2]
             } else {
-                [(pos[0] - s.pos[0]) / dt, (pos[1] - s.pos[1]) / dt]
+                [(p[0] - s.pos[0]) / dt, (p[1] - s.pos[1]) / dt]
             };
-            *s = SeenPose { pos, vel, dir };
+            *s = SeenPose {
+                pos: p,
+                vel,
+                dir: [h.cos(), h.sin()],
+            };
         }
     }
 
@@ -702,16 +792,49 @@ impl Env {
         self.concepts(d).write_full(out);
     }
 
+    /// Writes, in the full layout, 1 where defender `d`'s oracle concept carries information and 0
+    /// where it is a constant of a tagged agent: every node of a tagged defender, and the Range,
+    /// Orientation and Position nodes of a tagged opponent. The concept loss and the reported
+    /// concept errors leave the zeros out (appendix B; game.md section 8).
+    pub fn write_concept_mask(&self, d: usize, out: &mut [f32]) {
+        let (nd, na) = (self.teams.defenders, self.teams.attackers);
+        debug_assert_eq!(out.len(), 5 * na + 3);
+        let me = self.bodies[d].alive as u8 as f32;
+        out.fill(me);
+        if me == 0.0 {
+            return;
+        }
+        for j in 0..na {
+            if !self.bodies[nd + j].alive {
+                for c in [Concept::Orientation, Concept::Position] {
+                    out[c.full_offset(na) + j] = 0.0;
+                }
+                let r = Concept::Range.full_offset(na) + 2 * j;
+                out[r] = 0.0;
+                out[r + 1] = 0.0;
+            }
+        }
+    }
+
     /// Floats in one defender's observation.
     pub fn observation_len(&self) -> usize {
         OBS_PER_AGENT * self.teams.total()
     }
 
-    /// Writes defender `d`'s observation (game.md section 6), in its own frame:
-    /// self `[alive, x, y, cos h, sin h, v_forward, v_left]` (x, y relative to the arena's centre
-    /// and half sizes), then teammates by index, then opponents by index, each
-    /// `[alive, forward, left, v_forward, v_left, cos dh, sin dh]` relative to the defender.
+    /// Writes defender `d`'s observation (game.md section 6) in the config's frame.
     pub fn write_observation(&self, d: usize, out: &mut [f32]) {
+        self.write_observation_in(self.cfg.observation.frame, d, out);
+    }
+
+    /// Writes defender `d`'s observation in `frame` (a model reads the frame it was trained on,
+    /// whatever the config says), from the observed poses, in the order self, teammates by
+    /// index, opponents by index:
+    /// - egocentric: self `[alive, x, y, cos h, sin h, v_forward, v_left]` (x, y relative to the
+    ///   arena's centre and half sizes), then each other agent
+    ///   `[alive, forward, left, v_forward, v_left, cos dh, sin dh]` relative to the defender;
+    /// - world (FortAttack's): every agent `[alive, x, y, v_x, v_y, cos h, sin h]`, positions
+    ///   relative to the arena's centre and half sizes.
+    pub fn write_observation_in(&self, frame: ObservationFrame, d: usize, out: &mut [f32]) {
         debug_assert_eq!(out.len(), self.observation_len());
         let (w, o) = (&self.cfg.world, &self.cfg.observation);
         let (ps, vs) = (1.0 / o.position_scale, 1.0 / o.velocity_scale);
@@ -726,12 +849,31 @@ impl Env {
                 }
             }
         };
-        let me = pose(d);
-        let [c, s] = me.dir;
         let cx = 0.5 * (w.x_bounds[0] + w.x_bounds[1]);
         let cy = 0.5 * (w.y_bounds[0] + w.y_bounds[1]);
         let hx = 0.5 * (w.x_bounds[1] - w.x_bounds[0]);
         let hy = 0.5 * (w.y_bounds[1] - w.y_bounds[0]);
+        let nd = self.teams.defenders;
+        if frame == ObservationFrame::World {
+            let order = std::iter::once(d)
+                .chain((0..nd).filter(|&i| i != d))
+                .chain(nd..self.teams.total());
+            for (slot, i) in out.chunks_exact_mut(OBS_PER_AGENT).zip(order) {
+                let p = pose(i);
+                slot.copy_from_slice(&[
+                    self.bodies[i].alive as u8 as f32,
+                    (p.pos[0] - cx) / hx,
+                    (p.pos[1] - cy) / hy,
+                    p.vel[0] * vs,
+                    p.vel[1] * vs,
+                    p.dir[0],
+                    p.dir[1],
+                ]);
+            }
+            return;
+        }
+        let me = pose(d);
+        let [c, s] = me.dir;
         out[..OBS_PER_AGENT].copy_from_slice(&[
             self.bodies[d].alive as u8 as f32,
             (me.pos[0] - cx) / hx,
@@ -741,7 +883,6 @@ impl Env {
             (me.vel[0] * c + me.vel[1] * s) * vs,
             (-me.vel[0] * s + me.vel[1] * c) * vs,
         ]);
-        let nd = self.teams.defenders;
         let others = (0..nd).filter(|&i| i != d).chain(nd..self.teams.total());
         for (slot, i) in out[OBS_PER_AGENT..]
             .chunks_exact_mut(OBS_PER_AGENT)

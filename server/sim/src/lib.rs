@@ -22,7 +22,9 @@ pub mod stats;
 pub mod types;
 
 pub use batch::BatchEnv;
-pub use concepts::{Concept, ConceptGroup, ConceptKind, ConceptSchema, ConceptValues};
-pub use config::{ConfigError, GameConfig};
+pub use concepts::{
+    Concept, ConceptGroup, ConceptKind, ConceptSchema, ConceptValues, OracleMode, OracleTolerance,
+};
+pub use config::{ConfigError, GameConfig, ObservationFrame};
 pub use env::{Body, Env, RewardTerms, OBS_PER_AGENT};
 pub use types::{Action, Outcome, Strategy, StrategyChoice, TagEvent, Teams};

@@ -4,8 +4,8 @@
 use intervene_sim::defenders::{DefenderKind, ReferenceDefenders};
 use intervene_sim::rng::derive_seed;
 use intervene_sim::{
-    Action, BatchEnv, Body, Concept, ConceptSchema, Env, GameConfig, Outcome, Strategy,
-    StrategyChoice, TagEvent, Teams,
+    Action, BatchEnv, Body, Concept, ConceptSchema, Env, GameConfig, ObservationFrame, Outcome,
+    Strategy, StrategyChoice, TagEvent, Teams,
 };
 use std::f32::consts::PI;
 
@@ -509,7 +509,8 @@ fn strategies_are_sampled_evenly_or_fixed() {
 #[test]
 fn left_and_right_attackers_stay_on_their_side() {
     for (strategy, side) in [(Strategy::Left, -1.0f32), (Strategy::Right, 1.0)] {
-        // Where attackers cross the middle band of the arena (y in [-0.1, 0.4]): on their side.
+        // Where attackers cross the upper middle band (y in [0.1, 0.45], past their side
+        // waypoint): on their side of the arena.
         let (mut on_side, mut count) = (0, 0);
         for seed in 0..50 {
             let mut e = Env::new(
@@ -522,9 +523,9 @@ fn left_and_right_attackers_stay_on_their_side() {
             while e.outcome().is_none() {
                 e.step(&[N, N]);
                 for b in &e.bodies()[2..] {
-                    if (-0.1..0.4).contains(&b.pos[1]) {
+                    if b.alive && (0.1..0.45).contains(&b.pos[1]) {
                         count += 1;
-                        on_side += (b.pos[0] * side > 0.3) as u32;
+                        on_side += (b.pos[0] * side > 0.0) as u32;
                     }
                 }
             }
@@ -534,6 +535,147 @@ fn left_and_right_attackers_stay_on_their_side() {
             "{strategy}: {on_side} of {count}"
         );
     }
+}
+
+#[test]
+fn attackers_spawn_across_the_lower_half_facing_their_route() {
+    let mut e = env("2v2");
+    let (mut at_clamp, mut total) = (0, 0);
+    for seed in 0..500 {
+        e.reset(seed);
+        for (j, b) in e.bodies()[2..].iter().enumerate() {
+            total += 1;
+            at_clamp += (b.pos[1] <= -0.75 + 1e-6) as u32;
+            assert!(b.pos[1] < 0.0, "lower half");
+            let goal = e.attacker_scripts()[j].remaining()[0];
+            let want = (goal[1] - b.pos[1]).atan2(goal[0] - b.pos[0]);
+            assert!((b.heading - want).abs() < 1e-4, "faces its first waypoint");
+        }
+    }
+    assert!(at_clamp * 100 < total, "{at_clamp} of {total} at the clamp");
+}
+
+#[test]
+fn attackers_tag_defenders_that_stand_still() {
+    // Noop defenders are tagged: attackers aim and tag, they are not targets.
+    let mut e = env("2v2");
+    let mut tagged = 0;
+    for seed in 0..100 {
+        e.reset(seed);
+        while e.outcome().is_none() {
+            e.step(&[N, N]);
+        }
+        tagged += e.bodies()[..2].iter().filter(|b| !b.alive).count();
+    }
+    assert!(tagged > 150, "{tagged} of 200 defenders tagged");
+}
+
+#[test]
+fn severity_zero_is_the_simulation_exactly() {
+    let mut a = Env::new(GameConfig::sim(), Teams::equal(2), StrategyChoice::Sampled).unwrap();
+    let mut b = Env::new(
+        GameConfig::real().with_severity(0.0),
+        Teams::equal(2),
+        StrategyChoice::Sampled,
+    )
+    .unwrap();
+    let (mut oa, mut ob) = (vec![0.0; 28], vec![0.0; 28]);
+    for seed in 0..20 {
+        a.reset(seed);
+        b.reset(seed);
+        while a.outcome().is_none() {
+            a.step(&[Action::Forward, Action::Tag]);
+            b.step(&[Action::Forward, Action::Tag]);
+            assert_eq!(a.state_hash(), b.state_hash());
+            a.write_observation(0, &mut oa);
+            b.write_observation(0, &mut ob);
+            assert_eq!(oa, ob);
+        }
+    }
+}
+
+#[test]
+fn severity_scales_the_shifts() {
+    let mut win = Vec::new();
+    for sev in [0.0, 1.0, 2.0] {
+        let cfg = GameConfig::sim().with_severity(sev);
+        assert_eq!(cfg.reality.latency_steps(), sev as usize);
+        let mut e = Env::new(cfg, Teams::equal(1), StrategyChoice::Sampled).unwrap();
+        // Distance covered by 20 forward steps from rest, on average over seeds.
+        let mut dist = 0.0;
+        for seed in 0..20 {
+            e.reset(seed);
+            place(&mut e, 0, [0.0, 0.0], PI / 2.0);
+            place(&mut e, 1, [-0.9, -0.7], 0.0);
+            e.refresh();
+            for _ in 0..10 {
+                e.step_all(&[Action::Forward, N]);
+            }
+            dist += e.bodies()[0].pos[1];
+        }
+        win.push(dist);
+    }
+    assert!(win[0] > win[1] && win[1] > win[2], "{win:?}");
+    assert!(GameConfig::sim().with_severity(2.5).validate().is_err());
+}
+
+#[test]
+fn world_frame_observations_are_absolute() {
+    let mut e = Env::new(
+        GameConfig::sim().with_frame(ObservationFrame::World),
+        Teams::equal(1),
+        StrategyChoice::Sampled,
+    )
+    .unwrap();
+    place(&mut e, 0, [0.5, 0.4], PI / 2.0);
+    place(&mut e, 1, [-0.5, -0.4], 0.0);
+    e.bodies_mut()[1].vel = [0.24, 0.0];
+    e.refresh();
+    let mut o = vec![0.0; 14];
+    e.write_observation(0, &mut o);
+    let close = |a: &[f32], b: &[f32]| a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-5);
+    assert!(close(&o[..7], &[1.0, 0.5, 0.5, 0.0, 0.0, 0.0, 1.0]), "{o:?}");
+    assert!(close(&o[7..], &[1.0, -0.5, -0.5, 0.1, 0.0, 1.0, 0.0]), "{o:?}");
+    // The other frame on request, whatever the config says.
+    e.write_observation_in(ObservationFrame::Egocentric, 0, &mut o);
+    assert!((o[8] + 0.4).abs() < 1e-5, "opponent 0.8 behind: {o:?}");
+    assert!((o[9] - 0.5).abs() < 1e-5, "and 1.0 to the left: {o:?}");
+}
+
+#[test]
+fn orientation_reward_is_about_the_nearest_opponent_not_the_target() {
+    let mut e = env("1v2");
+    place(&mut e, 0, [0.0, 0.0], 0.0);
+    place(&mut e, 1, [0.3, 0.0], 0.0); // nearest, dead ahead
+    place(&mut e, 2, [0.0, -0.9], 0.0);
+    e.refresh();
+    e.step_all(&[N, N, N]);
+    assert!(e.rewards()[0].orientation.abs() < 1e-3, "{:?}", e.rewards()[0]);
+    place(&mut e, 1, [0.0, 0.3], 0.0); // nearest, now at 90 degrees
+    e.refresh();
+    e.step_all(&[N, N, N]);
+    assert!(e.rewards()[0].orientation < -1e-3);
+}
+
+#[test]
+fn concept_mask_leaves_out_tagged_agents_constants() {
+    let mut e = env("1v2");
+    place(&mut e, 0, [0.0, 0.0], 0.0);
+    place(&mut e, 1, [0.3, 0.0], PI);
+    place(&mut e, 2, [-0.9, -0.7], 0.0);
+    e.refresh();
+    let mut m = vec![0.0; 13];
+    e.write_concept_mask(0, &mut m);
+    assert!(m.iter().all(|&x| x == 1.0));
+    e.step_all(&[Action::Tag, N, N]);
+    assert!(!e.bodies()[1].alive);
+    e.write_concept_mask(0, &mut m);
+    // Range opponent 1 (nodes 0, 1), Orientation 1 (node 9), Position 1 (node 11) are constants.
+    let zeros: Vec<usize> = (0..13).filter(|&i| m[i] == 0.0).collect();
+    assert_eq!(zeros, vec![0, 1, 9, 11]);
+    e.bodies_mut()[0].alive = false;
+    e.write_concept_mask(0, &mut m);
+    assert!(m.iter().all(|&x| x == 0.0));
 }
 
 #[test]
@@ -629,21 +771,29 @@ fn real_profile_tagged_agents_drive_off_as_obstacles() {
 }
 
 #[test]
-fn real_profile_observations_are_noisy_with_finite_difference_velocities() {
-    let mut e = Env::new(GameConfig::real(), Teams::equal(2), StrategyChoice::Sampled).unwrap();
+fn real_profile_observations_go_through_the_motion_capture_pipeline() {
+    let cfg = GameConfig::real().with_frame(ObservationFrame::World);
+    let mut e = Env::new(cfg, Teams::equal(2), StrategyChoice::Sampled).unwrap();
     let mut o = vec![0.0; e.observation_len()];
     e.write_observation(0, &mut o);
-    let truth = e.bodies()[0].pos;
+    let truth = e.bodies()[0];
+    // World frame: x / 1.0, y / 0.8, heading as cos/sin.
     let (x, y) = (o[1], o[2] * 0.8);
     assert!(
-        (x - truth[0]).abs() > 1e-6 || (y - truth[1]).abs() > 1e-6,
-        "noisy pose"
+        (x - truth.pos[0]).abs() > 1e-6,
+        "noisy pose: {x} vs {}",
+        truth.pos[0]
     );
-    assert!((x - truth[0]).abs() < 0.06 && (y - truth[1]).abs() < 0.06);
+    assert!((x - truth.pos[0]).abs() < 0.06, "x is not stretched");
+    assert!((y - 1.25 * truth.pos[1]).abs() < 0.06, "y stretched by 1.25");
+    // The heading comes a quarter turn off (mocap yaw convention), with noise.
+    let seen = o[6].atan2(o[5]);
+    let off = intervene_sim::env::wrap_angle(seen - truth.heading);
+    assert!((off - PI / 2.0).abs() < 0.2, "heading offset {off}");
     // At rest, a finite-difference velocity is nonzero (noise / dt), the true one is zero.
     e.step(&[N, N]);
     e.write_observation(0, &mut o);
-    assert!(o[5].abs() + o[6].abs() > 1e-4);
+    assert!(o[3].abs() + o[4].abs() > 1e-4);
 }
 
 #[test]
@@ -708,7 +858,10 @@ fn reference_defenders_bracket_the_game() {
         }
         wins as f32 / 300.0
     };
-    assert!(rate(DefenderKind::Noop) <= 0.15);
-    assert!(rate(DefenderKind::SpinTag) <= 0.40);
-    assert!(rate(DefenderKind::Heuristic) >= 0.85);
+    // The calibration goals (game.md section 4), with a margin for 300 episodes.
+    assert!(rate(DefenderKind::Noop) <= 0.05);
+    assert!(rate(DefenderKind::Random) <= 0.15);
+    assert!(rate(DefenderKind::SpinTag) <= 0.25);
+    let h = rate(DefenderKind::Heuristic);
+    assert!((0.72..=0.91).contains(&h), "heuristic {h}");
 }
