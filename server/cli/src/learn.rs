@@ -6,8 +6,8 @@ use indicatif::{ProgressBar, ProgressStyle};
 use intervene_policy::agent::Sampling;
 use intervene_policy::checkpoint::load_model_config;
 use intervene_policy::{load_policy, ModelConfig, Variant};
-use intervene_sim::stats::fisher_exact;
-use intervene_sim::{Concept, GameConfig, StrategyChoice, Teams};
+use intervene_sim::stats::{fisher_exact, mcnemar_paired};
+use intervene_sim::{Concept, GameConfig, ObservationFrame, OracleMode, StrategyChoice, Teams};
 use intervene_train::{evaluate, EvalReport, EvalSpec, MetricsLine, Observer, RunEnd, TrainConfig};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
@@ -24,6 +24,8 @@ pub struct TrainRequest {
     pub model: Variant,
     /// Concept subset for an ablation (replaces the variant's concepts).
     pub concepts: Option<Vec<Concept>>,
+    /// Observation frame the model reads (new runs).
+    pub frame: ObservationFrame,
     /// Team sizes (new runs).
     pub teams: Teams,
     /// The game (new runs).
@@ -106,7 +108,9 @@ pub fn train(req: TrainRequest) -> Result<()> {
         if let Some(c) = &req.concepts {
             model = ModelConfig::custom(c, model.residual, obs_len, req.teams.attackers);
         }
-        let mut cfg = TrainConfig::new(req.teams, req.game.clone(), model);
+        let model = model.with_frame(req.frame);
+        let game = req.game.clone().with_frame(req.frame);
+        let mut cfg = TrainConfig::new(req.teams, game, model);
         if let Some(path) = &req.config {
             let mut doc = serde_json::to_value(&cfg)?;
             let patch: serde_json::Value = serde_json::from_str(
@@ -214,6 +218,8 @@ pub struct EvalRequest {
     pub seed: u64,
     /// Oracle intervention sets to evaluate besides the plain policy.
     pub oracles: Vec<Vec<Concept>>,
+    /// How the oracle intervenes.
+    pub oracle_mode: OracleMode,
     /// Greedy instead of sampled actions.
     pub greedy: bool,
     /// Write the results as JSON here.
@@ -230,6 +236,9 @@ struct CheckpointResult {
     model: String,
     plain: EvalReport,
     intervened: Vec<EvalReport>,
+    /// McNemar's exact p-value of each intervened arm against the plain one, on the same
+    /// episodes (paired), in the order of `intervened`.
+    mcnemar_p_values: Vec<f64>,
 }
 
 #[derive(Serialize)]
@@ -259,6 +268,7 @@ pub fn eval(req: EvalRequest) -> Result<()> {
             episodes: req.episodes,
             seed: req.seed,
             oracle,
+            oracle_mode: req.oracle_mode,
             sampling: if req.greedy {
                 Sampling::Greedy
             } else {
@@ -281,11 +291,16 @@ pub fn eval(req: EvalRequest) -> Result<()> {
                 intervened.push(evaluate(&policy, &spec(usable), &req.device)?);
             }
         }
+        let mcnemar_p_values = intervened
+            .iter()
+            .map(|r| mcnemar_paired(&plain.wins, &r.wins))
+            .collect();
         results.push(CheckpointResult {
             checkpoint: dir.display().to_string(),
             model: model_label(&model, teams),
             plain,
             intervened,
+            mcnemar_p_values,
         });
     }
     let fisher_p_value = if results.len() == 2 {
@@ -338,21 +353,29 @@ fn markdown(out: &EvalOutput) -> String {
         "Evaluation on `{}`, {} episodes per row, episode seeds from {}.\n\n",
         out.profile, out.episodes, out.seed
     );
-    s.push_str("| model | intervention | win rate [95% CI] | vs left | vs right | vs random | Range | Strategy | Target | Orientation | Position |\n");
-    s.push_str("|---|---|---|---|---|---|---|---|---|---|---|\n");
+    s.push_str("| model | intervention | win rate [95% CI] | McNemar p vs none | groups corrected | vs left | vs right | vs random | Range | Strategy | Target | Orientation | Position |\n");
+    s.push_str("|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
     for r in &out.results {
-        for rep in std::iter::once(&r.plain).chain(&r.intervened) {
+        let paired = std::iter::once(None).chain(r.mcnemar_p_values.iter().map(Some));
+        for (rep, p) in std::iter::once(&r.plain).chain(&r.intervened).zip(paired) {
             let iv = if rep.oracle.is_empty() {
                 "none".to_string()
             } else {
                 format!(
-                    "oracle: {}",
+                    "oracle ({}): {}",
+                    rep.oracle_mode,
                     rep.oracle
                         .iter()
                         .map(|c| c.name())
                         .collect::<Vec<_>>()
                         .join(", ")
                 )
+            };
+            let p = p.map_or("-".into(), |p| format!("{p:.4}"));
+            let corrected = if rep.oracle.is_empty() {
+                "-".into()
+            } else {
+                format!("{:.3}", rep.oracle_rate)
             };
             let by = |s: intervene_sim::Strategy| {
                 rep.win_rate_by_strategy
@@ -365,12 +388,14 @@ fn markdown(out: &EvalOutput) -> String {
                     .map_or("-".into(), |e| format!("{e:.3}"))
             };
             s.push_str(&format!(
-                "| {} | {} | {:.3} [{:.3}, {:.3}] | {} | {} | {} | {} | {} | {} | {} | {} |\n",
+                "| {} | {} | {:.3} [{:.3}, {:.3}] | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
                 r.model,
                 iv,
                 rep.win_rate.rate,
                 rep.win_rate.low,
                 rep.win_rate.high,
+                p,
+                corrected,
                 by(intervene_sim::Strategy::Left),
                 by(intervene_sim::Strategy::Right),
                 by(intervene_sim::Strategy::Random),
@@ -387,7 +412,7 @@ fn markdown(out: &EvalOutput) -> String {
             "\nFisher's exact test on the two models' win rates (no intervention): p = {p:.4}\n"
         ));
     }
-    s.push_str("\nConcept errors are of the predicted concepts: 1 - accuracy for Range, Strategy, Target; mean squared error for Orientation (radians) and Position (scaled).\n");
+    s.push_str("\nConcept errors are of the predicted concepts over defender steps, tagged agents' constants left out: 1 - accuracy for Range, Strategy, Target; mean squared error for Orientation (radians squared) and Position (scaled units squared). The corrective oracle (the paper's) replaces a group only where it is mispredicted (discrete: argmax differs; Orientation: error > pi/10; Position: error > 0.1); `groups corrected` is the fraction of watched groups it replaced. McNemar's exact test pairs each intervened arm with the plain one on the same episodes.\n");
     s
 }
 

@@ -1,13 +1,17 @@
 //! A policy playing the defenders of one [`Env`]: it keeps each defender's recurrent state,
-//! builds the observation batch, applies an intervention, and reports everything a viewer needs
-//! for the step (action distribution, value, predicted, applied and oracle concepts).
+//! builds the observation batch (in the frame the model was trained on), applies an intervention
+//! (operator overrides and the oracle), and reports everything a viewer needs for the step (action
+//! distribution, value, predicted, applied and oracle concepts).
+//!
+//! The oracle (paper Section 6) reads the model's predicted concepts before it intervenes: in its
+//! default, corrective mode it replaces only mispredicted groups ([`ConceptSchema::oracle_mask`]).
 
 use crate::lstm::LstmState;
 use crate::model::{ConceptPolicy, Intervention};
 use burn::tensor::activation::softmax;
 use burn::tensor::{Device, Tensor, TensorData};
 use intervene_sim::rng::Rng;
-use intervene_sim::{Action, Env, Outcome};
+use intervene_sim::{Action, Concept, ConceptSchema, Env, OracleMode, OracleTolerance, Outcome};
 
 /// How actions are drawn from the policy's distribution.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -43,6 +47,71 @@ impl NodeOverrides {
     }
 }
 
+/// The oracle: which concept groups it may set to the truth, and how (paper Section 6).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Oracle {
+    /// The concepts it watches (empty: no oracle).
+    pub concepts: Vec<Concept>,
+    /// Correct mispredicted groups only (the paper's protocol), or overwrite every group.
+    pub mode: OracleMode,
+    /// When a continuous concept counts as mispredicted.
+    pub tolerance: OracleTolerance,
+}
+
+impl Oracle {
+    /// The paper's oracle on `concepts`: corrective, default tolerances.
+    pub fn corrective(concepts: &[Concept]) -> Self {
+        Self {
+            concepts: concepts.to_vec(),
+            ..Self::default()
+        }
+    }
+
+    /// An oracle on `concepts` in `mode`.
+    pub fn new(concepts: &[Concept], mode: OracleMode) -> Self {
+        Self {
+            concepts: concepts.to_vec(),
+            mode,
+            tolerance: OracleTolerance::default(),
+        }
+    }
+
+    /// Whether it would ever touch a concept of `schema`.
+    pub fn acts_on(&self, schema: &ConceptSchema) -> bool {
+        self.concepts.iter().any(|c| schema.concepts.contains(c))
+    }
+
+    /// Lays the oracle's corrections for `nd` rows under `overrides` (operator overrides win on
+    /// the nodes they force): `predicted` and `oracle` are `[nd * j]` in `schema`'s layout.
+    pub fn apply(
+        &self,
+        schema: &ConceptSchema,
+        predicted: &[f32],
+        oracle: &[f32],
+        overrides: &mut NodeOverrides,
+    ) {
+        let j = schema.len();
+        let mut row = vec![0.0f32; j];
+        for d in 0..predicted.len() / j.max(1) {
+            let span = d * j..(d + 1) * j;
+            schema.oracle_mask(
+                self.mode,
+                &self.concepts,
+                self.tolerance,
+                &predicted[span.clone()],
+                &oracle[span.clone()],
+                &mut row,
+            );
+            for (i, &m) in span.zip(&row) {
+                if m != 0.0 && overrides.mask[i] == 0.0 {
+                    overrides.mask[i] = 1.0;
+                    overrides.values[i] = oracle[i];
+                }
+            }
+        }
+    }
+}
+
 /// What the policy did for one step, per defender (row-major, defender by defender).
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct AgentStep {
@@ -58,6 +127,9 @@ pub struct AgentStep {
     pub applied: Vec<f32>,
     /// The oracle's concepts in the model's layout, `[n_defenders * j]`.
     pub oracle: Vec<f32>,
+    /// 1 where the oracle's concept carries information, 0 where it is a tagged agent's constant
+    /// (left out of concept errors), `[n_defenders * j]`.
+    pub valid: Vec<f32>,
 }
 
 /// A policy playing one env's defenders.
@@ -94,7 +166,7 @@ impl PolicyAgent {
         self.episode_start = true;
     }
 
-    /// Chooses the defenders' actions for the current state of `env`.
+    /// Chooses the defenders' actions for the current state of `env`, under operator overrides.
     pub fn act(
         &mut self,
         env: &Env,
@@ -102,6 +174,21 @@ impl PolicyAgent {
         sampling: Sampling,
         rng: &mut Rng,
     ) -> AgentStep {
+        self.act_with_oracle(env, overrides, None, sampling, rng)
+    }
+
+    /// Chooses the defenders' actions for the current state of `env`, under operator overrides
+    /// and the oracle (the oracle sees the predictions first; operator overrides win on the nodes
+    /// both touch).
+    pub fn act_with_oracle(
+        &mut self,
+        env: &Env,
+        overrides: Option<&NodeOverrides>,
+        oracle: Option<&Oracle>,
+        sampling: Sampling,
+        rng: &mut Rng,
+    ) -> AgentStep {
+        let watcher = oracle;
         let nd = self.n_defenders;
         let obs_len = env.observation_len();
         let schema = self.policy.schema();
@@ -109,8 +196,16 @@ impl PolicyAgent {
         let mut obs = vec![0.0f32; nd * obs_len];
         let mut full = vec![0.0f32; env.concept_len()];
         let mut oracle = vec![0.0f32; nd * j];
+        let mut valid = vec![0.0f32; nd * j];
+        let mut full_valid = vec![0.0f32; env.concept_len()];
         for d in 0..nd {
-            env.write_observation(d, &mut obs[d * obs_len..(d + 1) * obs_len]);
+            env.write_concept_mask(d, &mut full_valid);
+            schema.select(&full_valid, &mut valid[d * j..(d + 1) * j]);
+            env.write_observation_in(
+                self.policy.config.observation_frame,
+                d,
+                &mut obs[d * obs_len..(d + 1) * obs_len],
+            );
             env.write_concepts(d, &mut full);
             schema.select(&full, &mut oracle[d * j..(d + 1) * j]);
         }
@@ -118,15 +213,27 @@ impl PolicyAgent {
         let start = if self.episode_start { 1.0 } else { 0.0 };
         let starts = Tensor::<2>::full([nd, 1], start, &self.device);
         self.episode_start = false;
-        let intervention = overrides
+        let encoded = self.policy.encode(obs, starts, self.state.clone());
+        let oracle_on = watcher.filter(|o| j > 0 && o.acts_on(schema));
+        let combined = match (oracle_on, &encoded.predicted) {
+            (Some(o), Some(pred)) => {
+                let pred: Vec<f32> = pred.clone().into_data().try_to_vec().expect("f32 concepts");
+                let mut combined = overrides
+                    .cloned()
+                    .unwrap_or_else(|| NodeOverrides::none(nd, j));
+                o.apply(schema, &pred, &oracle, &mut combined);
+                Some(combined)
+            }
+            _ => overrides.cloned(),
+        };
+        let intervention = combined
+            .as_ref()
             .filter(|o| o.any() && j > 0)
             .map(|o| Intervention {
                 mask: Tensor::from_data(TensorData::new(o.mask.clone(), [nd, j]), &self.device),
                 values: Tensor::from_data(TensorData::new(o.values.clone(), [nd, j]), &self.device),
             });
-        let out = self
-            .policy
-            .forward(obs, starts, self.state.clone(), intervention.as_ref());
+        let out = self.policy.heads(encoded, intervention.as_ref());
         self.state = out.state;
         let probs: Vec<f32> = softmax(out.logits, 1)
             .into_data()
@@ -150,6 +257,7 @@ impl PolicyAgent {
             predicted,
             applied,
             oracle,
+            valid,
         }
     }
 }
@@ -164,6 +272,19 @@ impl PolicyAgent {
         env: &mut Env,
         seed: u64,
         sampling: Sampling,
+        overrides: impl FnMut(&Env) -> Option<NodeOverrides>,
+        on_step: impl FnMut(&Env, &AgentStep),
+    ) -> Outcome {
+        self.play_episode_with_oracle(env, seed, sampling, None, overrides, on_step)
+    }
+
+    /// [`PolicyAgent::play_episode`] with the oracle watching too.
+    pub fn play_episode_with_oracle(
+        &mut self,
+        env: &mut Env,
+        seed: u64,
+        sampling: Sampling,
+        oracle: Option<&Oracle>,
         mut overrides: impl FnMut(&Env) -> Option<NodeOverrides>,
         mut on_step: impl FnMut(&Env, &AgentStep),
     ) -> Outcome {
@@ -172,7 +293,7 @@ impl PolicyAgent {
         let mut rng = Rng::new(intervene_sim::rng::derive_seed(seed, 7));
         loop {
             let o = overrides(env);
-            let step = self.act(env, o.as_ref(), sampling, &mut rng);
+            let step = self.act_with_oracle(env, o.as_ref(), oracle, sampling, &mut rng);
             on_step(env, &step);
             if let Some(outcome) = env.step(&step.actions) {
                 return outcome;

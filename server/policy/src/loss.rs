@@ -3,8 +3,10 @@
 //! each continuous concept node, both on the concepts after IterNorm; and the concept errors the
 //! paper reports (1 - accuracy for discrete concepts, MSE for continuous ones).
 //!
-//! The loss is the mean over rows of the mean over units (a discrete group or a continuous node),
-//! so that its scale does not grow with the team size.
+//! As in appendix B, the loss is summed over the concept units (a discrete group or a continuous
+//! node), then averaged over rows. A tagged agent's constant concepts carry nothing to learn: a
+//! validity mask ([`intervene_sim::Env::write_concept_mask`]) leaves them out of the loss and out of
+//! the reported concept errors.
 
 use burn::tensor::{Device, Tensor, TensorData};
 use intervene_sim::{Concept, ConceptKind, ConceptSchema};
@@ -25,12 +27,11 @@ pub fn focal(probs: Tensor<2>, onehot: Tensor<2>, gamma: f64) -> Tensor<1> {
         .mean()
 }
 
-/// Masks that split a layout's nodes into discrete and continuous ones, and the number of units.
+/// Masks that split a layout's nodes into discrete and continuous ones.
 #[derive(Clone, Debug)]
 pub struct LossLayout {
     discrete: Tensor<2>,
     continuous: Tensor<2>,
-    units: usize,
 }
 
 impl LossLayout {
@@ -52,19 +53,20 @@ impl LossLayout {
         Self {
             discrete: Tensor::from_data(TensorData::new(d, [1, j]), device),
             continuous: Tensor::from_data(TensorData::new(c, [1, j]), device),
-            units: schema.groups.len(),
         }
     }
 }
 
-/// The concept loss of predicted concepts against the oracle's, averaged over rows and units.
+/// The concept loss of predicted concepts against the oracle's: summed over units, averaged over
+/// rows; nodes where `valid` is 0 (a tagged agent's constants) add nothing.
 ///
 /// # Shapes
-/// - predicted, oracle: `[rows, j]`
+/// - predicted, oracle, valid: `[rows, j]`
 /// - output: `[1]`
 pub fn concept_loss(
     predicted: Tensor<2>,
     oracle: Tensor<2>,
+    valid: Tensor<2>,
     layout: &LossLayout,
     gamma: f64,
 ) -> Tensor<1> {
@@ -79,11 +81,7 @@ pub fn concept_loss(
         .sub(oracle)
         .powf_scalar(2.0)
         .mul(layout.continuous.clone());
-    focal
-        .add(squared)
-        .sum_dim(1)
-        .mean()
-        .div_scalar(layout.units.max(1) as f64)
+    focal.add(squared).mul(valid).sum_dim(1).mean()
 }
 
 /// Running tallies of concept errors, per concept: 1 - accuracy (discrete, per group) or MSE
@@ -94,14 +92,29 @@ pub struct ConceptErrors {
 }
 
 impl ConceptErrors {
-    /// Adds rows of predicted and oracle concepts (`[rows, j]` flattened) laid out by `schema`.
-    pub fn add(&mut self, schema: &ConceptSchema, predicted: &[f32], oracle: &[f32]) {
+    /// Adds rows of predicted and oracle concepts (`[rows, j]` flattened) laid out by `schema`;
+    /// a group whose first node is 0 in `valid` (same shape; a tagged agent's constant) is left
+    /// out. An empty `valid` counts every group.
+    pub fn add(
+        &mut self,
+        schema: &ConceptSchema,
+        predicted: &[f32],
+        oracle: &[f32],
+        valid: &[f32],
+    ) {
         let j = schema.len();
         if j == 0 {
             return;
         }
-        for (p, o) in predicted.chunks_exact(j).zip(oracle.chunks_exact(j)) {
+        for (r, (p, o)) in predicted
+            .chunks_exact(j)
+            .zip(oracle.chunks_exact(j))
+            .enumerate()
+        {
             for g in &schema.groups {
+                if !valid.is_empty() && valid[r * j + g.offset] == 0.0 {
+                    continue;
+                }
                 let (ps, os) = (
                     &p[g.offset..g.offset + g.len],
                     &o[g.offset..g.offset + g.len],
@@ -135,13 +148,4 @@ impl ConceptErrors {
     }
 }
 
-/// Index of the largest value (the first on ties).
-pub fn argmax(xs: &[f32]) -> usize {
-    let mut best = 0;
-    for (i, &x) in xs.iter().enumerate() {
-        if x > xs[best] {
-            best = i;
-        }
-    }
-    best
-}
+pub use intervene_sim::concepts::argmax;

@@ -17,7 +17,7 @@ use burn::module::Module;
 use burn::nn::{Initializer, Linear};
 use burn::tensor::activation::{relu, softmax};
 use burn::tensor::{Device, Tensor};
-use intervene_sim::{Action, Concept, ConceptKind, ConceptSchema};
+use intervene_sim::{Action, Concept, ConceptKind, ConceptSchema, ObservationFrame};
 use serde::{Deserialize, Serialize};
 
 /// The model's shape, saved beside every checkpoint.
@@ -42,6 +42,10 @@ pub struct ModelConfig {
     pub iternorm_momentum: f64,
     /// IterNorm's covariance regulariser.
     pub iternorm_eps: f64,
+    /// The frame of the observations the model reads (game.md section 6); checkpoints from before
+    /// the option read the egocentric frame.
+    #[serde(default)]
+    pub observation_frame: ObservationFrame,
 }
 
 /// The three models of the paper.
@@ -126,7 +130,14 @@ impl ModelConfig {
             iternorm_iterations: 2,
             iternorm_momentum: 0.1,
             iternorm_eps: 1e-5,
+            observation_frame: ObservationFrame::Egocentric,
         }
+    }
+
+    /// The same model reading observations in `frame`.
+    pub fn with_frame(mut self, frame: ObservationFrame) -> Self {
+        self.observation_frame = frame;
+        self
     }
 
     /// The concept layout.
@@ -236,6 +247,17 @@ pub struct Intervention {
     pub values: Tensor<2>,
 }
 
+/// The model's state halfway through a forward pass ([`ConceptPolicy::encode`]).
+#[derive(Clone, Debug)]
+pub struct Encoded {
+    /// `[rows, j + k]` the bottleneck after IterNorm.
+    z: Tensor<2>,
+    /// `[rows, j]` predicted concepts (after the group softmax); `None` for base.
+    pub predicted: Option<Tensor<2>>,
+    /// The recurrent state after the last step.
+    pub state: LstmState,
+}
+
 /// What one forward pass gives a trainer or a viewer.
 #[derive(Clone, Debug)]
 pub struct Output {
@@ -336,6 +358,13 @@ impl ConceptPolicy {
         state: LstmState,
         intervention: Option<&Intervention>,
     ) -> Output {
+        self.heads(self.encode(obs, starts, state), intervention)
+    }
+
+    /// The first half of [`ConceptPolicy::forward`]: features, LSTM, bottleneck, IterNorm and the
+    /// group softmax, up to the predicted concepts. An oracle that corrects only mispredicted
+    /// concepts reads them here before choosing its intervention.
+    pub fn encode(&self, obs: Tensor<3>, starts: Tensor<2>, state: LstmState) -> Encoded {
         let [batch, seq, _] = obs.dims();
         let rows = batch * seq;
         let n = &self.net;
@@ -345,26 +374,44 @@ impl ConceptPolicy {
             .norm
             .forward(n.bottleneck.forward(x.reshape([rows, self.config.hidden])));
         let j = self.n_concepts();
-        let (concepts, applied, head_in) = if j == 0 {
-            (None, None, z)
-        } else {
-            let predicted = self.group_softmax(z.clone().narrow(1, 0, j));
-            let applied = match intervention {
-                Some(iv) => predicted
-                    .clone()
-                    .mul(iv.mask.clone().neg().add_scalar(1.0))
-                    .add(iv.values.clone().mul(iv.mask.clone())),
-                None => predicted.clone(),
-            };
-            let head_in = if self.config.residual > 0 {
-                Tensor::cat(
-                    vec![applied.clone(), z.narrow(1, j, self.config.residual)],
-                    1,
-                )
-            } else {
-                applied.clone()
-            };
-            (Some(predicted), Some(applied), head_in)
+        let predicted = (j > 0).then(|| self.group_softmax(z.clone().narrow(1, 0, j)));
+        Encoded {
+            z,
+            predicted,
+            state,
+        }
+    }
+
+    /// The second half of [`ConceptPolicy::forward`]: the intervention, then the policy and value
+    /// heads.
+    pub fn heads(&self, encoded: Encoded, intervention: Option<&Intervention>) -> Output {
+        let Encoded {
+            z,
+            predicted,
+            state,
+        } = encoded;
+        let n = &self.net;
+        let j = self.n_concepts();
+        let (concepts, applied, head_in) = match predicted {
+            None => (None, None, z),
+            Some(predicted) => {
+                let applied = match intervention {
+                    Some(iv) => predicted
+                        .clone()
+                        .mul(iv.mask.clone().neg().add_scalar(1.0))
+                        .add(iv.values.clone().mul(iv.mask.clone())),
+                    None => predicted.clone(),
+                };
+                let head_in = if self.config.residual > 0 {
+                    Tensor::cat(
+                        vec![applied.clone(), z.narrow(1, j, self.config.residual)],
+                        1,
+                    )
+                } else {
+                    applied.clone()
+                };
+                (Some(predicted), Some(applied), head_in)
+            }
         };
         Output {
             logits: n.policy.forward(head_in.clone()),

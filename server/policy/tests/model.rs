@@ -190,15 +190,33 @@ fn focal_loss_matches_hand_computed_values() {
 }
 
 #[test]
-fn concept_loss_averages_focal_and_squared_errors_over_units() {
+fn concept_loss_sums_focal_and_squared_errors_over_units_and_skips_invalid_nodes() {
     let device = dev();
-    // One Strategy group (3 nodes) and, for 1 opponent, Position (1 node): units = 2.
+    // One Strategy group (3 nodes) and, for 1 opponent, Position (1 node): 2 units, summed
+    // (appendix B), averaged over the 2 rows.
     let schema = ConceptSchema::new(1, &[Concept::Strategy, Concept::Position]);
     let layout = LossLayout::new(&schema, &device);
-    let pred = t2(vec![0.7, 0.2, 0.1, 0.5], [1, 4], &device);
-    let oracle = t2(vec![1.0, 0.0, 0.0, -0.5], [1, 4], &device);
-    let l = concept_loss(pred, oracle, &layout, 2.0).into_scalar::<f32>();
-    assert!((l - (0.032_100_4 + 1.0) / 2.0).abs() < 1e-6, "{l}");
+    let pred = t2(
+        vec![0.7, 0.2, 0.1, 0.5, 0.7, 0.2, 0.1, 0.5],
+        [2, 4],
+        &device,
+    );
+    let oracle = t2(
+        vec![1.0, 0.0, 0.0, -0.5, 1.0, 0.0, 0.0, -0.5],
+        [2, 4],
+        &device,
+    );
+    let all = t2(vec![1.0; 8], [2, 4], &device);
+    let l = concept_loss(pred.clone(), oracle.clone(), all, &layout, 2.0).into_scalar::<f32>();
+    assert!((l - (0.032_100_4 + 1.0)).abs() < 1e-6, "{l}");
+    // Row 2's Position is a tagged opponent's constant: left out.
+    let valid = t2(
+        vec![1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.0],
+        [2, 4],
+        &device,
+    );
+    let l = concept_loss(pred, oracle, valid, &layout, 2.0).into_scalar::<f32>();
+    assert!((l - (0.032_100_4 * 2.0 + 1.0) / 2.0).abs() < 1e-6, "{l}");
 }
 
 #[test]
@@ -209,10 +227,20 @@ fn concept_errors_count_accuracy_and_mse() {
         &schema,
         &[0.7, 0.2, 0.1, 0.5, 0.1, 0.8, 0.1, 0.0],
         &[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0],
+        &[],
     );
     let m = e.means();
     assert_eq!(m[&Concept::Strategy], 0.5);
     assert!((m[&Concept::Position] - (0.25 + 1.0) / 2.0).abs() < 1e-9);
+    // With row 2's Position invalid (a tagged opponent), only row 1's counts.
+    let mut e = ConceptErrors::default();
+    e.add(
+        &schema,
+        &[0.7, 0.2, 0.1, 0.5, 0.1, 0.8, 0.1, 0.0],
+        &[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0],
+        &[1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.0],
+    );
+    assert!((e.means()[&Concept::Position] - 0.25).abs() < 1e-9);
 }
 
 #[test]

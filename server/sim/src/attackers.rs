@@ -258,7 +258,14 @@ mod tests {
         let (mut a, mut b, mut c) = (Rng::new(9), Rng::new(9), Rng::new(9));
         s.act([0.0, 0.0], [1.0, 0.0], [0.0, 0.8], &tag, &cfg, &mut a);
         s.act([0.0, 0.0], [1.0, 0.0], [0.0, 0.8], &evade, &cfg, &mut b);
-        s.act([0.0, 0.0], [1.0, 0.0], [0.0, 0.8], &Threats::default(), &cfg, &mut c);
+        s.act(
+            [0.0, 0.0],
+            [1.0, 0.0],
+            [0.0, 0.8],
+            &Threats::default(),
+            &cfg,
+            &mut c,
+        );
         assert_eq!(a, b);
         assert_eq!(b, c);
         let mut d = Rng::new(9);

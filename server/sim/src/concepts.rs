@@ -464,6 +464,29 @@ mod tests {
     use super::*;
 
     #[test]
+    fn the_corrective_oracle_replaces_only_mispredicted_groups() {
+        // 1 opponent: Range [2], Strategy [3], Target [1], Orientation [1], Position [1].
+        let schema = ConceptSchema::full(1);
+        let truth = [0.0, 1.0, 1.0, 0.0, 0.0, 1.0, 0.3, -0.2];
+        // Range right (argmax 1), Strategy wrong, Target right, Orientation off by 0.5 (> pi/10),
+        // Position off by 0.05 (< 0.1).
+        let pred = [0.4, 0.6, 0.2, 0.7, 0.1, 1.0, 0.8, -0.15];
+        let mut mask = [0.0; 8];
+        let all = Concept::ALL;
+        let tol = OracleTolerance::default();
+        schema.oracle_mask(OracleMode::Corrective, &all, tol, &pred, &truth, &mut mask);
+        assert_eq!(mask, [0.0, 0.0, 1.0, 1.0, 1.0, 0.0, 1.0, 0.0]);
+        schema.oracle_mask(OracleMode::Overwrite, &all, tol, &pred, &truth, &mut mask);
+        assert_eq!(mask, [1.0; 8]);
+        // Only the concepts it is given.
+        let some = [Concept::Range, Concept::Position];
+        schema.oracle_mask(OracleMode::Corrective, &some, tol, &pred, &truth, &mut mask);
+        assert_eq!(mask, [0.0; 8]);
+        assert_eq!("overwrite".parse::<OracleMode>(), Ok(OracleMode::Overwrite));
+        assert!("sometimes".parse::<OracleMode>().is_err());
+    }
+
+    #[test]
     fn node_counts_match_the_paper() {
         for (n, hard, soft) in [(2, 13, 9), (3, 18, 12), (5, 28, 18)] {
             assert_eq!(ConceptSchema::hard(n).len(), hard);

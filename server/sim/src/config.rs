@@ -233,7 +233,9 @@ impl std::str::FromStr for ObservationFrame {
         Self::ALL
             .into_iter()
             .find(|f| f.name() == s)
-            .ok_or_else(|| format!("unknown observation frame `{s}` (expected egocentric or world)"))
+            .ok_or_else(|| {
+                format!("unknown observation frame `{s}` (expected egocentric or world)")
+            })
     }
 }
 
@@ -708,7 +710,12 @@ impl GameConfig {
         v.check("reality.action_latency", q.action_latency <= 5, || {
             "must be at most 5 steps (10 at severity 2)".into()
         });
-        v.within("reality.pose_noise_position", q.pose_noise_position, 0.0, 0.1);
+        v.within(
+            "reality.pose_noise_position",
+            q.pose_noise_position,
+            0.0,
+            0.1,
+        );
         v.within("reality.pose_noise_heading", q.pose_noise_heading, 0.0, 0.5);
         v.within(
             "reality.heading_offset",

@@ -643,7 +643,10 @@ impl Env {
         let q = &self.cfg.reality;
         let w = &self.cfg.world;
         let dt = w.dt;
-        let (pn, hn) = (q.scaled(q.pose_noise_position), q.scaled(q.pose_noise_heading));
+        let (pn, hn) = (
+            q.scaled(q.pose_noise_position),
+            q.scaled(q.pose_noise_heading),
+        );
         let offset = q.scaled(q.heading_offset);
         let stretch = q.stretch();
         let centre = [

@@ -113,3 +113,51 @@ mod fisher_tests {
         assert!((fisher_exact(5, 5, 5, 5) - 1.0).abs() < 1e-9);
     }
 }
+
+/// Two-sided p-value of McNemar's exact test for paired outcomes (the same episodes played two
+/// ways): `b` pairs won only by the first arm, `c` only by the second. Under no difference the
+/// discordant pairs split as Binomial(b + c, 1/2); the p-value doubles the smaller tail.
+pub fn mcnemar_exact(b: u64, c: u64) -> f64 {
+    let n = b + c;
+    if n == 0 {
+        return 1.0;
+    }
+    let k = b.min(c);
+    let ln_fact = |k: u64| -> f64 { (1..=k).map(|i| (i as f64).ln()).sum() };
+    let ln_n = ln_fact(n);
+    let tail: f64 = (0..=k)
+        .map(|i| (ln_n - ln_fact(i) - ln_fact(n - i) - n as f64 * std::f64::consts::LN_2).exp())
+        .sum();
+    (2.0 * tail).min(1.0)
+}
+
+/// [`mcnemar_exact`] on two arms' per-episode wins over the same episodes.
+pub fn mcnemar_paired(first: &[bool], second: &[bool]) -> f64 {
+    let b = first
+        .iter()
+        .zip(second)
+        .filter(|(a, b)| **a && !**b)
+        .count() as u64;
+    let c = first
+        .iter()
+        .zip(second)
+        .filter(|(a, b)| !**a && **b)
+        .count() as u64;
+    mcnemar_exact(b, c)
+}
+
+#[cfg(test)]
+mod mcnemar_tests {
+    use super::*;
+
+    #[test]
+    fn mcnemar_matches_the_binomial_by_hand() {
+        // 1 vs 9 discordant: 2 * (1 + 10) / 1024 = 0.021484.
+        assert!((mcnemar_exact(1, 9) - 0.021_484).abs() < 1e-5);
+        assert!((mcnemar_exact(9, 1) - 0.021_484).abs() < 1e-5);
+        assert_eq!(mcnemar_exact(5, 5), 1.0);
+        assert_eq!(mcnemar_exact(0, 0), 1.0);
+        let p = mcnemar_paired(&[true, true, false, false], &[true, false, true, true]);
+        assert!((p - mcnemar_exact(1, 2)).abs() < 1e-12);
+    }
+}

@@ -129,6 +129,18 @@ impl TrainConfig {
         let teams = self.teams().map_err(|e| format!("teams: {e}"))?;
         self.game.validate().map_err(|e| e.to_string())?;
         self.model.validate().map_err(|e| format!("model: {e}"))?;
+        if self.model.observation_frame != self.game.observation.frame {
+            return Err(format!(
+                "model.observation_frame: the model reads the {} frame, but game.observation.frame is {}",
+                self.model.observation_frame, self.game.observation.frame
+            ));
+        }
+        if self.game.reality.severity != 0.0 {
+            return Err(format!(
+                "game.reality.severity: training runs on the simulation (severity 0); the shifted profile is for evaluation only (got {})",
+                self.game.reality.severity
+            ));
+        }
         if self.model.n_opponents != teams.attackers || self.model.obs_len != 7 * teams.total() {
             return Err(format!(
                 "model: built for {} opponents and observations of {}, but the game is {teams}",

@@ -1,14 +1,15 @@
 //! Evaluation of a policy (paper Section 6, appendix C): over N episodes with fixed seeds, the
-//! win rate with its 95% interval, the intervened win rate (the oracle sets chosen concept groups
-//! to their true values at every step), and the concept errors (1 - accuracy for Range, Strategy,
-//! Target; MSE for Orientation, Position), all split by attacker strategy.
+//! win rate with its 95% interval, the intervened win rate (by default the paper's oracle, which
+//! sets a chosen concept group to the truth where it is mispredicted; `overwrite` sets it at
+//! every step), and the concept errors (1 - accuracy for Range, Strategy, Target; MSE for
+//! Orientation, Position; tagged agents' constants left out), all split by attacker strategy.
 
-use intervene_policy::agent::{NodeOverrides, PolicyAgent, Sampling};
+use intervene_policy::agent::{Oracle, PolicyAgent, Sampling};
 use intervene_policy::loss::ConceptErrors;
 use intervene_policy::ConceptPolicy;
 use intervene_sim::rng::derive_seed;
 use intervene_sim::stats::Proportion;
-use intervene_sim::{Concept, Env, GameConfig, Strategy, StrategyChoice, Teams};
+use intervene_sim::{Concept, Env, GameConfig, OracleMode, Strategy, StrategyChoice, Teams};
 use serde::Serialize;
 use std::collections::BTreeMap;
 
@@ -27,6 +28,8 @@ pub struct EvalSpec {
     pub seed: u64,
     /// Concepts the oracle sets to their true values (empty: no intervention).
     pub oracle: Vec<Concept>,
+    /// How the oracle intervenes (default: the paper's corrective protocol).
+    pub oracle_mode: OracleMode,
     /// Sampled or greedy actions.
     pub sampling: Sampling,
 }
@@ -38,6 +41,11 @@ pub struct EvalReport {
     pub episodes: u64,
     /// Concepts set by the oracle.
     pub oracle: Vec<Concept>,
+    /// How the oracle intervened.
+    pub oracle_mode: OracleMode,
+    /// Fraction of concept groups (of the oracle's concepts, over defender steps) the oracle
+    /// replaced; 0 without an oracle.
+    pub oracle_rate: f64,
     /// Defender win rate.
     pub win_rate: Proportion,
     /// Win rate per attacker strategy.
@@ -71,48 +79,49 @@ pub fn evaluate(
     let schema = policy.schema().clone();
     let j = schema.len();
     let mut agent = PolicyAgent::new(policy, nd, device);
-    let mask_row: Vec<f32> = schema
-        .mask_of(&spec.oracle)
+    let oracle = Oracle::new(&spec.oracle, spec.oracle_mode);
+    let intervene = oracle.acts_on(&schema);
+    let watched = schema
+        .groups
         .iter()
-        .map(|&m| m as u8 as f32)
-        .collect();
-    let mut overrides = NodeOverrides::none(nd, j);
-    for d in 0..nd {
-        overrides.mask[d * j..(d + 1) * j].copy_from_slice(&mask_row);
-    }
-    let intervene = spec
-        .oracle
-        .iter()
-        .any(|c| policy.config.concepts.contains(c));
+        .filter(|g| spec.oracle.contains(&g.concept))
+        .count();
+    let (mut replaced, mut watched_total) = (0u64, 0u64);
     let mut wins = Vec::new();
     let mut by_strategy: BTreeMap<Strategy, (u64, u64)> = BTreeMap::new();
     let mut errors = ConceptErrors::default();
     let mut errors_by: BTreeMap<Strategy, ConceptErrors> = BTreeMap::new();
     let mut steps = 0u64;
-    let mut full = vec![0.0; env.concept_len()];
     for ep in 0..spec.episodes {
         let seed = derive_seed(spec.seed, ep);
-        let outcome = agent.play_episode(
+        let outcome = agent.play_episode_with_oracle(
             &mut env,
             seed,
             spec.sampling,
-            // The oracle's values are the true concepts of this step, in the model's layout.
-            |env| {
-                intervene.then(|| {
-                    for d in 0..nd {
-                        env.write_concepts(d, &mut full);
-                        schema.select(&full, &mut overrides.values[d * j..(d + 1) * j]);
-                    }
-                    overrides.clone()
-                })
-            },
+            intervene.then_some(&oracle),
+            |_| None,
             |env, step| {
-                errors.add(&schema, &step.predicted, &step.oracle);
+                errors.add(&schema, &step.predicted, &step.oracle, &step.valid);
                 errors_by.entry(env.strategy()).or_default().add(
                     &schema,
                     &step.predicted,
                     &step.oracle,
+                    &step.valid,
                 );
+                if intervene {
+                    // Groups replaced this step: their first node was applied off-prediction.
+                    for d in 0..nd {
+                        for g in schema
+                            .groups
+                            .iter()
+                            .filter(|g| spec.oracle.contains(&g.concept))
+                        {
+                            let i = d * j + g.offset;
+                            replaced += (step.applied[i] != step.predicted[i]) as u64;
+                        }
+                    }
+                    watched_total += (nd * watched) as u64;
+                }
             },
         );
         steps += env.steps() as u64;
@@ -126,6 +135,8 @@ pub fn evaluate(
     Ok(EvalReport {
         episodes: spec.episodes,
         oracle: spec.oracle.clone(),
+        oracle_mode: spec.oracle_mode,
+        oracle_rate: replaced as f64 / watched_total.max(1) as f64,
         win_rate: Proportion::wilson(won, spec.episodes),
         win_rate_by_strategy: by_strategy
             .into_iter()

@@ -92,6 +92,8 @@ struct Batch {
     dones: Vec<bool>,
     alive: Vec<f32>,
     oracle: Vec<f32>,
+    /// 1 where the oracle's concept carries information (not a tagged agent's constant).
+    valid: Vec<f32>,
     init_hidden: Vec<f32>,
     init_cell: Vec<f32>,
     last_values: Vec<f32>,
@@ -216,6 +218,7 @@ impl Ppo {
             dones: vec![false; rows * seq],
             alive: vec![0.0; rows * seq],
             oracle: vec![0.0; rows * seq * j],
+            valid: vec![0.0; rows * seq * j],
             init_hidden: to_vec(self.state.hidden.clone()),
             init_cell: to_vec(self.state.cell.clone()),
             last_values: vec![0.0; rows],
@@ -224,6 +227,7 @@ impl Ppo {
         let (mut ended, mut wins, mut return_sum, mut length_sum) = (0u64, 0u64, 0.0f64, 0u64);
         let mut actions = vec![Action::Noop; rows];
         let mut oracle_step = vec![0.0f32; rows * j];
+        let mut valid_step = vec![0.0f32; rows * j];
         for t in 0..=seq {
             let obs = Tensor::<3>::from_data(
                 TensorData::new(self.envs.obs().to_vec(), [rows, 1, obs_len]),
@@ -244,9 +248,13 @@ impl Ppo {
                     &self.envs.concepts()[r * full_len..(r + 1) * full_len],
                     &mut oracle_step[r * j..(r + 1) * j],
                 );
+                schema.select(
+                    &self.envs.concept_masks()[r * full_len..(r + 1) * full_len],
+                    &mut valid_step[r * j..(r + 1) * j],
+                );
             }
             if let Some(pred) = out.concepts {
-                errors.add(&schema, &to_vec(pred), &oracle_step);
+                errors.add(&schema, &to_vec(pred), &oracle_step, &valid_step);
             }
             for r in 0..rows {
                 let p = &probs[r * Action::COUNT..(r + 1) * Action::COUNT];
@@ -261,6 +269,7 @@ impl Ppo {
                 b.obs[k * obs_len..(k + 1) * obs_len]
                     .copy_from_slice(&self.envs.obs()[r * obs_len..(r + 1) * obs_len]);
                 b.oracle[k * j..(k + 1) * j].copy_from_slice(&oracle_step[r * j..(r + 1) * j]);
+                b.valid[k * j..(k + 1) * j].copy_from_slice(&valid_step[r * j..(r + 1) * j]);
             }
             self.envs.step(&actions);
             for e in 0..self.envs.len() {
@@ -451,7 +460,11 @@ impl Ppo {
                             TensorData::new(gather(&b.oracle, j), [rows_mb, j]),
                             &dev,
                         );
-                        concept_loss(pred.clone(), oracle, &self.layout, cfg.focal_gamma)
+                        let valid = Tensor::<2>::from_data(
+                            TensorData::new(gather(&b.valid, j), [rows_mb, j]),
+                            &dev,
+                        );
+                        concept_loss(pred.clone(), oracle, valid, &self.layout, cfg.focal_gamma)
                     }
                     None => Tensor::zeros([1], &dev),
                 };

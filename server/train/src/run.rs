@@ -157,6 +157,7 @@ fn selection_spec(cfg: &TrainConfig) -> Result<EvalSpec> {
         episodes: cfg.eval_episodes,
         seed: SELECTION_SEED,
         oracle: Vec::new(),
+        oracle_mode: Default::default(),
         sampling: Sampling::Sample,
     })
 }

@@ -205,6 +205,7 @@ fn evaluation_is_repeatable_and_splits_by_strategy() {
         episodes: 12,
         seed: 9,
         oracle: vec![],
+        oracle_mode: Default::default(),
         sampling: Sampling::Sample,
     };
     let a = evaluate(&policy, &spec, &dev).unwrap();
@@ -222,6 +223,7 @@ fn evaluation_is_repeatable_and_splits_by_strategy() {
         &policy,
         &EvalSpec {
             oracle: vec![Concept::Range, Concept::Target],
+            oracle_mode: Default::default(),
             ..spec.clone()
         },
         &dev,
