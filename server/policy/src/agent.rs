@@ -82,12 +82,15 @@ impl Oracle {
     }
 
     /// Lays the oracle's corrections for `nd` rows under `overrides` (operator overrides win on
-    /// the nodes they force): `predicted` and `oracle` are `[nd * j]` in `schema`'s layout.
+    /// the nodes they force): `predicted`, `oracle` and `valid` are `[nd * j]` in `schema`'s
+    /// layout. Where `valid` is 0 (a tagged agent's constant, which the model is not trained to
+    /// predict) there is no true value to restore, and the oracle leaves the node alone.
     pub fn apply(
         &self,
         schema: &ConceptSchema,
         predicted: &[f32],
         oracle: &[f32],
+        valid: &[f32],
         overrides: &mut NodeOverrides,
     ) {
         let j = schema.len();
@@ -103,7 +106,7 @@ impl Oracle {
                 &mut row,
             );
             for (i, &m) in span.zip(&row) {
-                if m != 0.0 && overrides.mask[i] == 0.0 {
+                if m != 0.0 && valid[i] != 0.0 && overrides.mask[i] == 0.0 {
                     overrides.mask[i] = 1.0;
                     overrides.values[i] = oracle[i];
                 }
@@ -221,7 +224,7 @@ impl PolicyAgent {
                 let mut combined = overrides
                     .cloned()
                     .unwrap_or_else(|| NodeOverrides::none(nd, j));
-                o.apply(schema, &pred, &oracle, &mut combined);
+                o.apply(schema, &pred, &oracle, &valid, &mut combined);
                 Some(combined)
             }
             _ => overrides.cloned(),
@@ -317,5 +320,41 @@ pub fn choose(p: &[f32], sampling: Sampling, rng: &mut Rng) -> usize {
             }
             p.len() - 1
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_oracle_fills_in_under_operator_overrides() {
+        // Two defenders, 1 opponent, Strategy only (3 nodes).
+        let schema = ConceptSchema::new(1, &[Concept::Strategy]);
+        let truth = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0];
+        // Defender 1 predicts right (wrong), defender 2 predicts right (correct).
+        let pred = [0.2, 0.7, 0.1, 0.2, 0.7, 0.1];
+        let oracle = Oracle::corrective(&[Concept::Strategy]);
+        let valid = [1.0; 6];
+        let mut o = NodeOverrides::none(2, 3);
+        oracle.apply(&schema, &pred, &truth, &valid, &mut o);
+        assert_eq!(o.mask, [1.0, 1.0, 1.0, 0.0, 0.0, 0.0]);
+        assert_eq!(o.values, [1.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
+        // An operator's override wins where both touch.
+        let mut o = NodeOverrides::none(2, 3);
+        o.mask[..3].fill(1.0);
+        o.values[..3].copy_from_slice(&[0.0, 0.0, 1.0]);
+        oracle.apply(&schema, &pred, &truth, &valid, &mut o);
+        assert_eq!(o.values[..3], [0.0, 0.0, 1.0]);
+        // Overwrite mode forces the correct defender too.
+        let mut o = NodeOverrides::none(2, 3);
+        let overwrite = Oracle::new(&[Concept::Strategy], OracleMode::Overwrite);
+        overwrite.apply(&schema, &pred, &truth, &valid, &mut o);
+        assert_eq!(o.mask, [1.0; 6]);
+        assert_eq!(o.values[3..], [0.0, 1.0, 0.0]);
+        // A tagged defender's constants (valid 0) are left alone, even in overwrite mode.
+        let mut o = NodeOverrides::none(2, 3);
+        overwrite.apply(&schema, &pred, &truth, &[1.0, 1.0, 1.0, 0.0, 0.0, 0.0], &mut o);
+        assert_eq!(o.mask, [1.0, 1.0, 1.0, 0.0, 0.0, 0.0]);
     }
 }

@@ -271,6 +271,13 @@ fn invalid_configs_are_refused_with_the_field() {
     let mut c = tiny(Variant::Hard);
     c.teams = "3v3".into();
     assert!(c.validate().unwrap_err().contains("model"));
+    // The model must read the frame the game writes, and training never runs on the shift.
+    let mut c = tiny(Variant::Hard);
+    c.game = c.game.with_frame(intervene_sim::ObservationFrame::World);
+    assert!(c.validate().unwrap_err().contains("observation_frame"));
+    let mut c = tiny(Variant::Hard);
+    c.game = c.game.with_severity(1.0);
+    assert!(c.validate().unwrap_err().contains("reality.severity"));
 }
 
 #[test]
