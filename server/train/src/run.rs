@@ -108,6 +108,12 @@ pub fn train(
         .open(dir.join("metrics.jsonl"))?;
     loop {
         if ppo.global_step >= ppo.config.total_steps {
+            // Every finished run leaves a best checkpoint: evaluate the last policy unless this
+            // iteration already did (a short run may end before its first evaluation).
+            let evaluated = ppo.config.eval_every > 0 && ppo.iteration % ppo.config.eval_every == 0;
+            if ppo.iteration > 0 && (!evaluated || best.is_none()) {
+                select_best(dir, &ppo, &mut best, device)?;
+            }
             save_checkpoint(dir, &ppo, best)?;
             write_curves(dir)?;
             return Ok(RunEnd::Finished);
@@ -124,19 +130,7 @@ pub fn train(
         };
         let cfg = ppo.config.clone();
         if cfg.eval_every > 0 && ppo.iteration % cfg.eval_every == 0 {
-            let report = evaluate(&ppo.policy, &selection_spec(&cfg)?, &device.clone().inner())?;
-            line.eval_win_rate = Some(report.win_rate.rate);
-            if best.is_none_or(|b| report.win_rate.rate > b) {
-                best = Some(report.win_rate.rate);
-                let best_dir = dir.join("best");
-                save_policy(&best_dir, &ppo.policy)?;
-                std::fs::write(
-                    best_dir.join("eval.json"),
-                    serde_json::to_string_pretty(
-                        &serde_json::json!({"iteration": ppo.iteration, "global_step": ppo.global_step, "report": report}),
-                    )?,
-                )?;
-            }
+            line.eval_win_rate = Some(select_best(dir, &ppo, &mut best, device)?);
         }
         writeln!(metrics_file, "{}", serde_json::to_string(&line)?)?;
         metrics_file.flush()?;
@@ -146,6 +140,29 @@ pub fn train(
             write_curves(dir)?;
         }
     }
+}
+
+/// Evaluates the current policy on the selection seeds and keeps it in `best/` when it beats
+/// `best`; returns its win rate.
+fn select_best(dir: &Path, ppo: &Ppo, best: &mut Option<f64>, device: &Device) -> Result<f64> {
+    let report = evaluate(
+        &ppo.policy,
+        &selection_spec(&ppo.config)?,
+        &device.clone().inner(),
+    )?;
+    let rate = report.win_rate.rate;
+    if best.is_none_or(|b| rate > b) {
+        *best = Some(rate);
+        let best_dir = dir.join("best");
+        save_policy(&best_dir, &ppo.policy)?;
+        std::fs::write(
+            best_dir.join("eval.json"),
+            serde_json::to_string_pretty(
+                &serde_json::json!({"iteration": ppo.iteration, "global_step": ppo.global_step, "report": report}),
+            )?,
+        )?;
+    }
+    Ok(rate)
 }
 
 /// The evaluation that picks the best checkpoint: the training game, sampled strategies, fixed seeds.

@@ -155,6 +155,27 @@ fn a_run_resumes_from_its_checkpoint_with_nothing_lost() {
 }
 
 #[test]
+fn a_run_shorter_than_its_evaluation_period_still_leaves_a_best_checkpoint() {
+    let _turn = serial();
+    let dev = device();
+    let dir = scratch("short");
+    let mut cfg = tiny(Variant::Soft);
+    cfg.eval_every = 10;
+    cfg.total_steps = 1280 * 3;
+    let end = train(
+        &dir,
+        Start::New(cfg),
+        &dev,
+        &AtomicBool::new(false),
+        &mut Quiet(0),
+    )
+    .unwrap();
+    assert_eq!(end, RunEnd::Finished);
+    assert!(dir.join("best/model.json").exists());
+    assert!(dir.join("best/eval.json").exists());
+}
+
+#[test]
 fn a_stop_request_saves_and_ends_the_run() {
     let _turn = serial();
     let dev = device();
