@@ -354,7 +354,13 @@ mod tests {
         assert_eq!(o.values[3..], [0.0, 1.0, 0.0]);
         // A tagged defender's constants (valid 0) are left alone, even in overwrite mode.
         let mut o = NodeOverrides::none(2, 3);
-        overwrite.apply(&schema, &pred, &truth, &[1.0, 1.0, 1.0, 0.0, 0.0, 0.0], &mut o);
+        overwrite.apply(
+            &schema,
+            &pred,
+            &truth,
+            &[1.0, 1.0, 1.0, 0.0, 0.0, 0.0],
+            &mut o,
+        );
         assert_eq!(o.mask, [1.0, 1.0, 1.0, 0.0, 0.0, 0.0]);
     }
 }

@@ -634,8 +634,14 @@ fn world_frame_observations_are_absolute() {
     let mut o = vec![0.0; 14];
     e.write_observation(0, &mut o);
     let close = |a: &[f32], b: &[f32]| a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-5);
-    assert!(close(&o[..7], &[1.0, 0.5, 0.5, 0.0, 0.0, 0.0, 1.0]), "{o:?}");
-    assert!(close(&o[7..], &[1.0, -0.5, -0.5, 0.1, 0.0, 1.0, 0.0]), "{o:?}");
+    assert!(
+        close(&o[..7], &[1.0, 0.5, 0.5, 0.0, 0.0, 0.0, 1.0]),
+        "{o:?}"
+    );
+    assert!(
+        close(&o[7..], &[1.0, -0.5, -0.5, 0.1, 0.0, 1.0, 0.0]),
+        "{o:?}"
+    );
     // The other frame on request, whatever the config says.
     e.write_observation_in(ObservationFrame::Egocentric, 0, &mut o);
     assert!((o[8] + 0.4).abs() < 1e-5, "opponent 0.8 behind: {o:?}");
@@ -650,7 +656,11 @@ fn orientation_reward_is_about_the_nearest_opponent_not_the_target() {
     place(&mut e, 2, [0.0, -0.9], 0.0);
     e.refresh();
     e.step_all(&[N, N, N]);
-    assert!(e.rewards()[0].orientation.abs() < 1e-3, "{:?}", e.rewards()[0]);
+    assert!(
+        e.rewards()[0].orientation.abs() < 1e-3,
+        "{:?}",
+        e.rewards()[0]
+    );
     place(&mut e, 1, [0.0, 0.3], 0.0); // nearest, now at 90 degrees
     e.refresh();
     e.step_all(&[N, N, N]);
@@ -785,7 +795,10 @@ fn real_profile_observations_go_through_the_motion_capture_pipeline() {
         truth.pos[0]
     );
     assert!((x - truth.pos[0]).abs() < 0.06, "x is not stretched");
-    assert!((y - 1.25 * truth.pos[1]).abs() < 0.06, "y stretched by 1.25");
+    assert!(
+        (y - 1.25 * truth.pos[1]).abs() < 0.06,
+        "y stretched by 1.25"
+    );
     // The heading comes a quarter turn off (mocap yaw convention), with noise.
     let seen = o[6].atan2(o[5]);
     let off = intervene_sim::env::wrap_angle(seen - truth.heading);
