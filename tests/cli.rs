@@ -302,7 +302,7 @@ fn train_resume_and_eval_run_end_to_end() {
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(
         stdout(&o).contains("| soft 2v2 | none |")
-            && stdout(&o).contains("oracle: range, strategy, target")
+            && stdout(&o).contains("oracle (corrective): range, strategy, target")
     );
     assert!(stdout(&o).contains("Fisher's exact test"));
     let v: serde_json::Value =
@@ -334,6 +334,111 @@ fn the_shipped_models_evaluate() {
         assert!(o.status.success(), "{v}: {}", stderr(&o));
         assert!(stdout(&o).contains(&format!("| {v} 2v2 | none |")));
     }
+}
+
+#[test]
+fn a_severity_sweep_writes_its_table_json_and_plot_and_refuses_bad_severities() {
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let hard = root.join("assets/models/hard-2v2");
+    let base = root.join("assets/models/base-2v2");
+    let (md, json, svg) = (
+        scratch("sweep.md"),
+        scratch("sweep.json"),
+        scratch("sweep.svg"),
+    );
+    let o = intervene(&[
+        "eval",
+        "--checkpoint",
+        hard.to_str().unwrap(),
+        "--checkpoint",
+        base.to_str().unwrap(),
+        "--severity",
+        "0,1.5",
+        "-n",
+        "3",
+        "--markdown",
+        md.to_str().unwrap(),
+        "--json",
+        json.to_str().unwrap(),
+        "--plot",
+        svg.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let table = stdout(&o);
+    for row in [
+        "| hard 2v2 | 0 | sim |",
+        "| hard 2v2 | 1.5 | real@1.5 |",
+        "| base 2v2 | 0 | sim |",
+        "| base 2v2 | 1.5 | real@1.5 |",
+    ] {
+        assert!(table.contains(row), "{row} in:\n{table}");
+    }
+    assert!(table.contains("intervened win rate [95% CI]"), "{table}");
+    assert_eq!(std::fs::read_to_string(&md).unwrap(), table);
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(v["oracle_mode"], "corrective");
+    assert_eq!(v["severities"], serde_json::json!([0.0, 1.5]));
+    let models = v["models"].as_array().unwrap();
+    assert_eq!(models.len(), 2);
+    let hard_real = &models[0]["points"][1];
+    assert_eq!(hard_real["severity"], 1.5);
+    assert_eq!(hard_real["plain"]["win_rate"]["trials"], 3);
+    assert_eq!(hard_real["intervened"]["win_rate"]["trials"], 3);
+    assert_eq!(
+        hard_real["intervened"]["oracle"].as_array().unwrap().len(),
+        5
+    );
+    assert!(hard_real["mcnemar_p_value"].as_f64().is_some());
+    assert!(
+        models[1]["points"][0]["intervened"].is_null(),
+        "base has no concepts to intervene on"
+    );
+    let plot = std::fs::read_to_string(&svg).unwrap();
+    assert!(plot.starts_with("<svg") && plot.trim_end().ends_with("</svg>"));
+    for part in [
+        "stroke-dasharray",
+        "hard 2v2 plain",
+        "hard 2v2 intervened (oracle, corrective)",
+        "base 2v2 plain",
+        "95% Wilson",
+        "severity (dimensionless",
+        "win rate (fraction",
+    ] {
+        assert!(plot.contains(part), "{part} in the plot");
+    }
+    // Every severity is checked as the game config checks it.
+    for bad in ["3", "-1", "NaN", "0,abc", "2.5,1"] {
+        let o = intervene(&[
+            "eval",
+            "--checkpoint",
+            hard.to_str().unwrap(),
+            "--severity",
+            bad,
+            "-n",
+            "1",
+        ]);
+        assert!(!o.status.success(), "--severity {bad} refused");
+        assert!(
+            stderr(&o).contains("reality.severity"),
+            "--severity {bad}: {}",
+            stderr(&o)
+        );
+    }
+    // A single severity is the ordinary evaluation on that game.
+    let o = intervene(&[
+        "eval",
+        "--checkpoint",
+        hard.to_str().unwrap(),
+        "--severity",
+        "0.5",
+        "-n",
+        "2",
+        "--oracle",
+        "none",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stdout(&o).contains("`real@0.5`"), "{}", stdout(&o));
 }
 
 #[test]

@@ -185,6 +185,43 @@ async function main() {
     await waitFor(page, `#arena-main data-step > ${s0}`, (s0) => Number(document.getElementById('arena-main').dataset.step) > s0, s0, snapshot);
   });
 
+  await check('the severity slider starts an episode at its value, and the profile select goes back to sim', async () => {
+    const label = await page.getAttribute('#severity', 'aria-label');
+    if (!label) throw new Error('#severity has no aria-label');
+    const before = await page.evaluate(() => Number(document.body.dataset.episode || 0));
+    await page.evaluate(() => {
+      const s = document.getElementById('severity');
+      s.value = '1.5';
+      s.dispatchEvent(new Event('input', { bubbles: true }));
+      s.dispatchEvent(new Event('change', { bubbles: true }));
+    });
+    await waitFor(
+      page,
+      'an episode at severity 1.5',
+      (before) => {
+        const e = window.intervene.state.episode;
+        return Number(document.body.dataset.episode) > before && e.severity === 1.5 && e.profile === 'real@1.5';
+      },
+      before,
+      snapshot,
+    );
+    const shown = await page.evaluate(() => document.getElementById('severity-value').textContent);
+    if (shown !== '1.5') throw new Error(`the slider's label reads ${shown}`);
+    const mid = await page.evaluate(() => Number(document.body.dataset.episode));
+    await page.selectOption('#profile', 'sim');
+    await waitFor(
+      page,
+      'an episode back on sim',
+      (mid) => {
+        const e = window.intervene.state.episode;
+        return Number(document.body.dataset.episode) > mid && e.severity === 0 && e.profile === 'sim' && document.getElementById('severity').value === '0';
+      },
+      mid,
+      snapshot,
+    );
+    return `${label}: 1.5, then sim`;
+  });
+
   await ensureRunning();
   // Force the Strategy option the policy believes least, so that the override visibly changes it.
   const option = await page.evaluate(() => {

@@ -66,6 +66,7 @@ test('constructors build the documented messages', () => {
   const cases = [
     [P.newEpisode({ model: 'hard-2v2', profile: 'real', strategy: 'left', seed: 3 }), { type: 'new_episode', model: 'hard-2v2', profile: 'real', strategy: 'left', seed: 3 }],
     [P.newEpisode(), { type: 'new_episode' }],
+    [P.newEpisode({ severity: 1.5 }), { type: 'new_episode', severity: 1.5 }],
     [P.control('play', 10), { type: 'control', action: 'play', speed: 10 }],
     [P.control('step'), { type: 'control', action: 'step' }],
     [P.override({ defender: 0, concept: 'strategy', value: 'left' }), { type: 'override', defender: 0, concept: 'strategy', value: 'left', mode: 'hold' }],
@@ -74,6 +75,7 @@ test('constructors build the documented messages', () => {
     [P.clearOverride({ defender: 0, concept: 'strategy' }), { type: 'clear_override', defender: 0, concept: 'strategy' }],
     [P.clearOverride(), { type: 'clear_override' }],
     [P.oracle(['range', 'target']), { type: 'oracle', concepts: ['range', 'target'] }],
+    [P.oracle(['range'], 'overwrite'), { type: 'oracle', concepts: ['range'], mode: 'overwrite' }],
     [P.fork(), { type: 'fork' }],
     [P.unfork(), { type: 'unfork' }],
     [P.seek(3), { type: 'seek', step: 3 }],
@@ -97,6 +99,11 @@ test('malformed client messages are refused before sending', () => {
     () => P.control('rewind'),
     () => P.control('play', 0),
     () => P.newEpisode({ seed: '18446744073709551616' }),
+    () => P.newEpisode({ severity: 3 }),
+    () => P.newEpisode({ severity: -1 }),
+    () => P.newEpisode({ severity: NaN }),
+    () => P.newEpisode({ severity: '1' }),
+    () => P.oracle(['range'], 'sometimes'),
     () => P.encodeClient(P.fork(), 5),
   ];
   for (const f of bad) assert.throws(f, P.ProtocolError, f.toString());

@@ -16,6 +16,8 @@ const ui = {
   serverInfo: $('server-info'),
   model: $('model'),
   profile: $('profile'),
+  severity: $('severity'),
+  severityValue: $('severity-value'),
   strategy: $('strategy'),
   seed: $('seed'),
   newEpisode: $('new-episode'),
@@ -67,7 +69,7 @@ const state = {
   playing: false,
   pauseSentAt: 0,
   speed: Number(ui.speed.value),
-  overrides: { overrides: [], oracle: [] },
+  overrides: { overrides: [], oracle: [], oracle_mode: 'corrective' },
   cards: [],
   bucket: { tokens: 60, last: performance.now() },
   scrubbing: false,
@@ -214,6 +216,7 @@ function onHello(m) {
   setText(ui.serverInfo, `${m.server} · session ${m.session}`);
   fillSelect(ui.model, m.models, (x) => `${x.name}${x.trained ? '' : ' (untrained)'}`, (x) => x.name);
   fillSelect(ui.profile, m.profiles);
+  ui.severity.max = String(Number.isFinite(m.max_severity) ? m.max_severity : P.MAX_SEVERITY);
   fillSelect(ui.strategy, m.strategies);
   const maxSpeed = Math.max(1, Math.floor(m.limits.max_speed));
   ui.speed.max = String(maxSpeed);
@@ -245,7 +248,7 @@ function onEpisode(e) {
   arenas.main.setEpisode(e.arena, e.schema);
   arenas.twin.setEpisode(e.arena, e.schema);
   ui.model.value = e.model;
-  if ([...ui.profile.options].some((o) => o.value === e.profile)) ui.profile.value = e.profile;
+  showSeverity(e.severity ?? P.PROFILE_SEVERITY[e.profile] ?? 0);
   if ([...ui.strategy.options].some((o) => o.value === e.strategy_choice)) ui.strategy.value = e.strategy_choice;
   ui.seed.placeholder = `random (last ${e.seed_exact})`;
   const info = modelInfo(e.model);
@@ -253,7 +256,9 @@ function onEpisode(e) {
   clear(ui.episodeInfo);
   ui.episodeInfo.append(
     h('strong', {}, `Episode ${e.episode}`),
-    ` · model ${e.model}${variant ? ` (${variant})` : ''} · ${e.teams} · profile ${e.profile} · attackers go `,
+    ` · model ${e.model}${variant ? ` (${variant})` : ''} · ${e.teams} · profile ${e.profile}`,
+    h('span', { dataset: { testid: 'episode-severity' } }, ` (severity ${fmt(e.severity ?? 0, 1)})`),
+    ' · attackers go ',
     h('strong', {}, e.strategy),
     e.strategy_choice !== e.strategy ? ` (${e.strategy_choice})` : '',
     ` · seed ${e.seed_exact}`,
@@ -302,19 +307,47 @@ function buildOracleBox(schema) {
     ui.oracleBox.append(h('span', { class: 'muted' }, 'Base model: no concepts to force.'));
     return;
   }
-  ui.oracleBox.append(h('span', { class: 'muted', title: 'The oracle sets these concepts to their true values every step' }, 'Oracle:'));
+  ui.oracleBox.append(
+    h('span', { class: 'muted', title: 'The oracle sets these concepts to their true values: where the model mispredicts them (corrective, the paper\u2019s protocol) or at every step (overwrite)' }, 'Oracle:'),
+  );
+  const sendOracle = () => {
+    const concepts = [...ui.oracleBox.querySelectorAll('input[type=checkbox]')].filter((x) => x.checked).map((x) => x.dataset.concept);
+    send(() => P.oracle(concepts, oracleModeSelect.value));
+  };
   for (const c of schema.concepts) {
     const box = h('input', {
       type: 'checkbox',
       id: `oracle-${c}`,
       dataset: { testid: `oracle-${c}`, concept: c },
-      onchange: () => {
-        const concepts = [...ui.oracleBox.querySelectorAll('input[type=checkbox]')].filter((x) => x.checked).map((x) => x.dataset.concept);
-        send(() => P.oracle(concepts));
-      },
+      onchange: sendOracle,
     });
     ui.oracleBox.append(h('label', { title: `The oracle sets ${c} to its true value` }, box, ` ${c}`));
   }
+  const oracleModeSelect = h(
+    'select',
+    {
+      id: 'oracle-mode',
+      dataset: { testid: 'oracle-mode' },
+      'aria-label': 'Oracle mode',
+      title: 'corrective: replace a concept only where the model mispredicts it (the paper); overwrite: replace it at every step',
+      onchange: () => {
+        sendOracle();
+        oracleModeSelect.blur(); // give the keyboard shortcuts back
+      },
+    },
+    ...P.ORACLE_MODES.map((m) => h('option', { value: m }, m)),
+  );
+  oracleModeSelect.value = state.overrides.oracle_mode || 'corrective';
+  ui.oracleBox.append(oracleModeSelect);
+}
+
+/** Shows a severity on the slider and its label. */
+function showSeverity(s) {
+  ui.severity.value = String(s);
+  setText(ui.severityValue, fmt(Number(ui.severity.value), 1));
+  const profile = Object.keys(P.PROFILE_SEVERITY).find((p) => P.PROFILE_SEVERITY[p] === Number(ui.severity.value));
+  if (profile && [...ui.profile.options].some((o) => o.value === profile)) ui.profile.value = profile;
+  else ui.profile.selectedIndex = -1; // between the profiles
 }
 
 function onFrame(f) {
@@ -372,7 +405,10 @@ function onOverrides(m) {
     );
   }
   for (const box of ui.oracleBox.querySelectorAll('input[type=checkbox]')) box.checked = m.oracle.includes(box.dataset.concept);
-  if (m.oracle.length) ui.overridesList.append(h('li', { class: 'oracle-chip' }, `Oracle sets: ${m.oracle.join(', ')}`));
+  const modeSelect = ui.oracleBox.querySelector('select');
+  if (modeSelect && m.oracle_mode) modeSelect.value = m.oracle_mode;
+  const verb = m.oracle_mode === 'overwrite' ? 'Oracle overwrites' : 'Oracle corrects';
+  if (m.oracle.length) ui.overridesList.append(h('li', { class: 'oracle-chip' }, `${verb}: ${m.oracle.join(', ')}`));
   state.cards.forEach((card, d) =>
     card.setOverrides(
       m.overrides.filter((o) => o.defender === d),
@@ -522,7 +558,9 @@ function newEpisode() {
     }
     seed = Number.isSafeInteger(Number(raw)) ? Number(raw) : raw;
   }
-  send(() => P.newEpisode({ model: ui.model.value || undefined, profile: ui.profile.value || undefined, strategy: ui.strategy.value || undefined, seed }));
+  // The slider holds the severity (the profile select moves it to 0 or 1), and it wins over a profile.
+  const severity = Number(ui.severity.value);
+  send(() => P.newEpisode({ model: ui.model.value || undefined, severity, strategy: ui.strategy.value || undefined, seed }));
 }
 
 function togglePlay() {
@@ -576,12 +614,18 @@ function seekNow() {
 }
 
 ui.newEpisode.addEventListener('click', newEpisode);
+ui.profile.addEventListener('change', () => {
+  const s = P.PROFILE_SEVERITY[ui.profile.value];
+  if (s !== undefined) showSeverity(s);
+});
 for (const sel of [ui.model, ui.profile, ui.strategy]) {
   sel.addEventListener('change', () => {
     newEpisode();
     sel.blur(); // give the keyboard shortcuts back
   });
 }
+ui.severity.addEventListener('input', () => setText(ui.severityValue, fmt(Number(ui.severity.value), 1)));
+ui.severity.addEventListener('change', () => newEpisode());
 ui.seed.addEventListener('keydown', (e) => {
   if (e.key === 'Enter') {
     newEpisode();

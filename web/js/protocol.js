@@ -29,6 +29,14 @@ export const CONTINUOUS_RANGE = Object.freeze({
   position: Object.freeze([-1, 1]),
 });
 
+/** How the oracle intervenes (OracleMode): the paper's corrective protocol first, the default. */
+export const ORACLE_MODES = Object.freeze(['corrective', 'overwrite']);
+
+/** Severity range of new_episode (reality.severity): 0 = sim, 1 = real, up to MAX_SEVERITY. */
+export const MAX_SEVERITY = 2;
+/** The severity each built-in profile stands for. */
+export const PROFILE_SEVERITY = Object.freeze({ sim: 0, real: 1 });
+
 export const CONTROL_ACTIONS = Object.freeze(['play', 'pause', 'step']);
 export const OVERRIDE_MODES = Object.freeze(['hold', 'once']);
 export const PANES = Object.freeze(['main', 'twin']);
@@ -63,11 +71,11 @@ export const CLIENT = Object.freeze({
 
 /** Allowed fields of each client message (the server denies unknown fields). */
 export const CLIENT_FIELDS = Object.freeze({
-  new_episode: ['model', 'profile', 'strategy', 'seed'],
+  new_episode: ['model', 'profile', 'severity', 'strategy', 'seed'],
   control: ['action', 'speed'],
   override: ['defender', 'concept', 'opponent', 'value', 'mode'],
   clear_override: ['defender', 'concept', 'opponent'],
-  oracle: ['concepts'],
+  oracle: ['concepts', 'mode'],
   fork: [],
   unfork: [],
   seek: ['step'],
@@ -132,6 +140,9 @@ export function validateClient(msg) {
     case 'new_episode':
       optString('model', msg.model);
       optString('profile', msg.profile);
+      if (!absent(msg.severity) && !(isFiniteNumber(msg.severity) && msg.severity >= 0 && msg.severity <= MAX_SEVERITY)) {
+        fail(`severity must be a number from 0 to ${MAX_SEVERITY} (got ${JSON.stringify(msg.severity)})`);
+      }
       optString('strategy', msg.strategy);
       optSeed('seed', msg.seed);
       break;
@@ -171,6 +182,7 @@ export function validateClient(msg) {
     case 'oracle':
       if (!Array.isArray(msg.concepts)) fail('oracle concepts must be a list');
       for (const c of msg.concepts) oneOf('oracle concept', c, CONCEPTS);
+      if (!absent(msg.mode)) oneOf('oracle mode', msg.mode, ORACLE_MODES);
       break;
     case 'seek':
       if (!isUint(msg.step) || msg.step > 0xffffffff) fail('seek step must be a non-negative integer');
@@ -187,9 +199,12 @@ export function validateClient(msg) {
 
 // ---- Client message constructors (each returns a checked plain object) ----
 
-/** Start a new episode; every field optional (the current choice is kept, a random seed when absent). */
-export function newEpisode({ model, profile, strategy, seed } = {}) {
-  return validateClient(compact({ type: CLIENT.NEW_EPISODE, model, profile, strategy, seed }));
+/**
+ * Start a new episode; every field optional (the current choice is kept, a random seed when absent).
+ * `severity` (0 = sim, 1 = real, up to 2) wins over the profile's.
+ */
+export function newEpisode({ model, profile, severity, strategy, seed } = {}) {
+  return validateClient(compact({ type: CLIENT.NEW_EPISODE, model, profile, severity, strategy, seed }));
 }
 
 /** Playback: `play`, `pause` or `step`, with an optional speed in steps per second. */
@@ -211,9 +226,12 @@ export function clearOverride({ defender, concept, opponent } = {}) {
   return validateClient(compact({ type: CLIENT.CLEAR_OVERRIDE, defender, concept, opponent }));
 }
 
-/** Let the oracle set these concept groups each step (empty: off). */
-export function oracle(concepts) {
-  return validateClient({ type: CLIENT.ORACLE, concepts: [...concepts] });
+/**
+ * Let the oracle watch these concept groups (empty: off): `corrective` (the server's default when
+ * absent) sets a group to the truth where it is mispredicted, `overwrite` at every step.
+ */
+export function oracle(concepts, mode) {
+  return validateClient(compact({ type: CLIENT.ORACLE, concepts: [...concepts], mode }));
 }
 
 export function fork() {
@@ -285,6 +303,7 @@ const SERVER_CHECKS = {
       checkSchema(model.schema, `hello model ${model.name}`);
     }
     need(m, 'profiles', isArray, 'a list');
+    if (!absent(m.max_severity)) need(m, 'max_severity', isFiniteNumber, 'a number');
     need(m, 'strategies', isArray, 'a list');
     need(m, 'actions', isArray, 'a list');
     need(m, 'limits', isObject, 'an object');
@@ -293,6 +312,7 @@ const SERVER_CHECKS = {
     need(m, 'episode', isUint, 'an integer');
     need(m, 'model', isString, 'a string');
     need(m, 'teams', isString, 'a string');
+    if (!absent(m.severity)) need(m, 'severity', isFiniteNumber, 'a number');
     checkSchema(m.schema, 'episode');
     need(m, 'arena', isObject, 'an object');
     const a = m.arena;
@@ -326,6 +346,7 @@ const SERVER_CHECKS = {
   overrides(m) {
     need(m, 'overrides', isArray, 'a list');
     need(m, 'oracle', isArray, 'a list');
+    if (!absent(m.oracle_mode)) oneOf('overrides.oracle_mode', m.oracle_mode, ORACLE_MODES);
   },
   forked(m) {
     need(m, 'step', isUint, 'an integer');

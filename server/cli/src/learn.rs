@@ -334,15 +334,20 @@ pub fn eval(req: EvalRequest) -> Result<()> {
     Ok(())
 }
 
-/// How a model is named in evaluation tables: "hard 2v2", or for an ablation its concepts and
-/// residual width, "custom 2v2 (range, target; residual 0)".
-fn model_label(model: &ModelConfig, teams: Teams) -> String {
+/// How a model is named in evaluation tables and plots: "hard 2v2", or for an ablation its
+/// concepts and residual width, "custom 2v2 (range, target; residual 0)"; a model reading the
+/// world frame says so, "hard 2v2, world frame".
+pub(crate) fn model_label(model: &ModelConfig, teams: Teams) -> String {
+    let frame = match model.observation_frame {
+        ObservationFrame::Egocentric => String::new(),
+        other => format!(", {other} frame"),
+    };
     if model.variant != "custom" {
-        return format!("{} {teams}", model.variant);
+        return format!("{} {teams}{frame}", model.variant);
     }
     let concepts: Vec<&str> = model.concepts.iter().map(|c| c.name()).collect();
     format!(
-        "custom {teams} ({}; residual {})",
+        "custom {teams} ({}; residual {}){frame}",
         concepts.join(", "),
         model.residual
     )
@@ -430,5 +435,7 @@ mod tests {
             model_label(&ablation, teams),
             "custom 2v2 (range, target; residual 0)"
         );
+        let world = hard.with_frame(ObservationFrame::World);
+        assert_eq!(model_label(&world, teams), "hard 2v2, world frame");
     }
 }

@@ -5,6 +5,7 @@
 mod episodes;
 mod learn;
 mod record;
+mod sweep;
 
 use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand};
@@ -100,6 +101,9 @@ struct TrainArgs {
     /// Game profile to train on.
     #[arg(long, default_value = "sim")]
     profile: String,
+    /// Observation frame the model reads: egocentric or world (FortAttack's).
+    #[arg(long, default_value = "egocentric")]
+    frame: intervene_sim::ObservationFrame,
     /// A JSON file of training settings laid over the defaults (see the fields of config.json).
     #[arg(long)]
     config: Option<PathBuf>,
@@ -122,12 +126,18 @@ struct TrainArgs {
 
 #[derive(Args, Debug)]
 struct EvalArgs {
-    /// Checkpoint folders or run folders (their best/); two are compared with Fisher's exact test.
-    #[arg(long = "checkpoint", required = true, num_args = 1..=2)]
+    /// Checkpoint folders or run folders (their best/); two are compared with Fisher's exact test; a severity sweep takes up to 6.
+    #[arg(long = "checkpoint", required = true, num_args = 1..=sweep::MAX_SWEEP_CHECKPOINTS)]
     checkpoints: Vec<PathBuf>,
     /// Game profile: sim or real.
     #[arg(long, default_value = "sim")]
     profile: String,
+    /// Severity of the shifted game instead of --profile: the `sim` rules at reality.severity S (0 = sim, 1 = real, up to 2). A comma-separated list (0,0.5,1,1.5,2) runs the severity sweep: per checkpoint and severity, the plain win rate and the win rate with the oracle on all of the model's concepts (--oracle-mode), as a table (--markdown), JSON (--json) and a plot (--plot).
+    #[arg(long, conflicts_with = "profile", allow_hyphen_values = true)]
+    severity: Option<String>,
+    /// Severity sweep: write the plot of win rate against severity here (SVG); runs the sweep even for one severity.
+    #[arg(long, requires = "severity")]
+    plot: Option<PathBuf>,
     /// Attacker strategy: left, right, random or sampled.
     #[arg(long, default_value = "sampled")]
     strategy: StrategyChoice,
@@ -140,6 +150,9 @@ struct EvalArgs {
     /// Oracle interventions to evaluate besides the plain policy: `all`, `none`, or groups such as `range,strategy`; repeatable.
     #[arg(long, default_value = "all")]
     oracle: Vec<String>,
+    /// How the oracle intervenes: corrective (the paper's: only mispredicted groups) or overwrite (every group, every step).
+    #[arg(long, default_value = "corrective")]
+    oracle_mode: intervene_sim::OracleMode,
     /// Take the most likely action instead of sampling.
     #[arg(long)]
     greedy: bool,
@@ -252,6 +265,7 @@ fn main() -> Result<()> {
                 resume: a.resume,
                 model: a.model,
                 concepts,
+                frame: a.frame,
                 teams: a.teams,
                 game: GameConfig::profile(&a.profile)?,
                 config: a.config,
@@ -265,6 +279,35 @@ fn main() -> Result<()> {
             })
         }
         Command::Eval(a) => {
+            let severities = a
+                .severity
+                .as_deref()
+                .map(sweep::parse_severities)
+                .transpose()?;
+            let device =
+                intervene_policy::device::by_name(&a.device).map_err(anyhow::Error::msg)?;
+            if let Some(severities) = severities
+                .clone()
+                .filter(|s| s.len() > 1 || a.plot.is_some())
+            {
+                return sweep::sweep(sweep::SweepRequest {
+                    checkpoints: a.checkpoints,
+                    severities,
+                    strategy: a.strategy,
+                    episodes: a.episodes,
+                    seed: a.seed,
+                    oracle_mode: a.oracle_mode,
+                    greedy: a.greedy,
+                    json: a.json,
+                    markdown: a.markdown,
+                    plot: a.plot,
+                    device,
+                });
+            }
+            let game = match severities.as_deref() {
+                Some([s]) => GameConfig::sim().with_severity(*s),
+                _ => GameConfig::profile(&a.profile)?,
+            };
             let oracles = a
                 .oracle
                 .iter()
@@ -273,15 +316,16 @@ fn main() -> Result<()> {
                 .map_err(anyhow::Error::msg)?;
             learn::eval(learn::EvalRequest {
                 checkpoints: a.checkpoints,
-                game: GameConfig::profile(&a.profile)?,
+                game,
                 strategy: a.strategy,
                 episodes: a.episodes,
                 seed: a.seed,
                 oracles,
+                oracle_mode: a.oracle_mode,
                 greedy: a.greedy,
                 json: a.json,
                 markdown: a.markdown,
-                device: intervene_policy::device::by_name(&a.device).map_err(anyhow::Error::msg)?,
+                device,
             })
         }
         Command::Config(a) => {

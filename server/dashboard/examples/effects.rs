@@ -38,6 +38,8 @@ fn main() -> anyhow::Result<()> {
     let run = |overrides: &Overrides| -> Tally {
         let mut env = Env::new(GameConfig::sim(), teams, StrategyChoice::Sampled).unwrap();
         let mut agent = PolicyAgent::new(&policy, 2, &device);
+        let operator = overrides.operator_nodes(&schema, 2);
+        let oracle = overrides.oracle();
         let mut t = Tally {
             wins: 0,
             x_sum: 0.0,
@@ -46,11 +48,12 @@ fn main() -> anyhow::Result<()> {
             tag_n: 0,
         };
         for k in 0..episodes {
-            let outcome = agent.play_episode(
+            let outcome = agent.play_episode_with_oracle(
                 &mut env,
                 derive_seed(0, k),
                 Sampling::Sample,
-                |env| Some(overrides.node_overrides(&schema, env)),
+                oracle.as_ref(),
+                |_| Some(operator.clone()),
                 |env, step| {
                     for d in 0..2 {
                         if env.bodies()[d].alive {

@@ -1,18 +1,23 @@
-//! Operator overrides and oracle groups, turned into the (mask, values) pair over concept nodes
-//! that the model's intervention path takes (paper Section 4.3): the same path serves the operator
-//! and the oracle. Operator overrides win over the oracle on the nodes they share.
+//! Operator overrides and the oracle. Operator overrides become the (mask, values) pair over
+//! concept nodes that the model's intervention path takes (paper Section 4.3); the oracle is the
+//! paper's (Section 6): handed to the policy agent with its mode, it sees the predicted concepts
+//! and, in the default corrective mode, replaces only the mispredicted groups (overwrite mode
+//! replaces every chosen group). Operator overrides win over the oracle on the nodes they share.
 
 use crate::protocol::{ErrorCode, OverrideItem, OverrideMode, ServerMessage};
+use intervene_policy::agent::{AgentStep, Oracle};
 use intervene_policy::NodeOverrides;
-use intervene_sim::{Concept, ConceptSchema, Env, Strategy};
+use intervene_sim::{Concept, ConceptSchema, OracleMode, Strategy};
 
 /// Overrides and oracle groups in force in a session.
 #[derive(Clone, Debug, Default)]
 pub struct Overrides {
     /// Operator overrides, one per (defender, concept, opponent).
     pub items: Vec<OverrideItem>,
-    /// Concepts set to their true values by the oracle.
+    /// Concepts the oracle watches (set to their true values when mispredicted, or always).
     pub oracle: Vec<Concept>,
+    /// How the oracle intervenes: corrective (the paper's protocol, the default) or overwrite.
+    pub oracle_mode: OracleMode,
 }
 
 /// A validated override's nodes: `(node, value)` pairs of one defender.
@@ -178,33 +183,42 @@ impl Overrides {
         self.items.is_empty() && self.oracle.is_empty()
     }
 
-    /// The node mask and values for every defender of `env` now (the oracle reads `env`).
-    pub fn node_overrides(&self, schema: &ConceptSchema, env: &Env) -> NodeOverrides {
-        let nd = env.teams().defenders;
+    /// The operator's node mask and values for `n_defenders` defenders (the oracle is not in it:
+    /// see [`Overrides::oracle`]).
+    pub fn operator_nodes(&self, schema: &ConceptSchema, n_defenders: usize) -> NodeOverrides {
         let j = schema.len();
-        let mut out = NodeOverrides::none(nd, j);
+        let mut out = NodeOverrides::none(n_defenders, j);
         if j == 0 {
             return out;
         }
-        if !self.oracle.is_empty() {
-            let mask = schema.mask_of(&self.oracle);
-            let mut full = vec![0.0; env.concept_len()];
-            let mut nodes = vec![0.0; j];
-            for d in 0..nd {
-                env.write_concepts(d, &mut full);
-                schema.select(&full, &mut nodes);
-                for i in (0..j).filter(|&i| mask[i]) {
-                    out.mask[d * j + i] = 1.0;
-                    out.values[d * j + i] = nodes[i];
-                }
-            }
-        }
-        for o in self.items.iter().filter(|o| o.defender < nd) {
+        for o in self.items.iter().filter(|o| o.defender < n_defenders) {
             if let Ok(nodes) = nodes_of(schema, o.concept, o.opponent, &o.value) {
                 for (i, v) in nodes {
                     out.mask[o.defender * j + i] = 1.0;
                     out.values[o.defender * j + i] = v;
                 }
+            }
+        }
+        out
+    }
+
+    /// The oracle in force, if it watches any concept.
+    pub fn oracle(&self) -> Option<Oracle> {
+        (!self.oracle.is_empty()).then(|| Oracle::new(&self.oracle, self.oracle_mode))
+    }
+
+    /// Every node forced at `step` (operator overrides, then the oracle's corrections of the
+    /// step's predictions): the same mask the policy agent applied, for display.
+    pub fn forced_nodes(
+        &self,
+        schema: &ConceptSchema,
+        n_defenders: usize,
+        step: &AgentStep,
+    ) -> NodeOverrides {
+        let mut out = self.operator_nodes(schema, n_defenders);
+        if let Some(oracle) = self.oracle().filter(|o| o.acts_on(schema)) {
+            if step.predicted.len() == out.mask.len() && !out.mask.is_empty() {
+                oracle.apply(schema, &step.predicted, &step.oracle, &step.valid, &mut out);
             }
         }
         out
@@ -226,7 +240,11 @@ impl Overrides {
             })
             .collect();
         if !self.oracle.is_empty() {
-            parts.push(format!("oracle: {}", names(&self.oracle)));
+            parts.push(format!(
+                "oracle ({}): {}",
+                self.oracle_mode,
+                names(&self.oracle)
+            ));
         }
         if parts.is_empty() {
             "none".into()
@@ -311,6 +329,57 @@ mod tests {
             code(nodes_of(&hard, Concept::Strategy, Some(0), &json!("left"))),
             ErrorCode::OutOfRange
         );
+    }
+
+    #[test]
+    fn the_corrective_oracle_forces_only_mispredicted_groups_and_operators_win() {
+        let s = ConceptSchema::hard(2);
+        let j = s.len();
+        // One defender: Strategy predicted right (left), Target predicted wrong (0 for 1).
+        let mut predicted = vec![0.0f32; j];
+        let mut oracle = vec![0.0f32; j];
+        predicted[4..7].copy_from_slice(&[0.8, 0.1, 0.1]);
+        oracle[4..7].copy_from_slice(&[1.0, 0.0, 0.0]);
+        predicted[7..9].copy_from_slice(&[0.7, 0.3]);
+        oracle[7..9].copy_from_slice(&[0.0, 1.0]);
+        let step = AgentStep {
+            predicted,
+            oracle,
+            valid: vec![1.0; j],
+            ..AgentStep::default()
+        };
+        let mut o = Overrides {
+            oracle: vec![Concept::Strategy, Concept::Target],
+            ..Overrides::default()
+        };
+        let forced = |o: &Overrides| -> Vec<usize> {
+            let n = o.forced_nodes(&s, 1, &step);
+            (0..j).filter(|&i| n.mask[i] != 0.0).collect()
+        };
+        assert_eq!(forced(&o), vec![7, 8], "corrective: Target only");
+        o.oracle_mode = OracleMode::Overwrite;
+        assert_eq!(forced(&o), vec![4, 5, 6, 7, 8], "overwrite: both groups");
+        o.oracle_mode = OracleMode::Corrective;
+        o.set(
+            &s,
+            &[0],
+            Concept::Target,
+            None,
+            json!(0),
+            OverrideMode::Hold,
+        )
+        .unwrap();
+        let n = o.forced_nodes(&s, 1, &step);
+        assert_eq!(&n.values[7..9], &[1.0, 0.0], "the operator's Target wins");
+        assert!(o
+            .describe()
+            .contains("oracle (corrective): strategy, target"));
+        // Where the truth is a tagged agent's constant the oracle has nothing to restore.
+        let mut untrue = step.clone();
+        untrue.valid[7..9].fill(0.0);
+        o.items.clear();
+        let n = o.forced_nodes(&s, 1, &untrue);
+        assert!(n.mask.iter().all(|&m| m == 0.0), "{:?}", n.mask);
     }
 
     #[test]

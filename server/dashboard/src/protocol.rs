@@ -6,7 +6,7 @@
 //! is answered with an [`ServerMessage::Error`] and the session goes on.
 
 use intervene_sim::stats::Proportion;
-use intervene_sim::{Concept, ConceptSchema, TagEvent};
+use intervene_sim::{Concept, ConceptSchema, OracleMode, TagEvent};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
@@ -21,8 +21,12 @@ pub enum ClientMessage {
     NewEpisode {
         /// A model name from `hello.models`.
         model: Option<String>,
-        /// `sim` or `real`.
+        /// `sim` or `real` (the `sim` rules at severity 0 or 1).
         profile: Option<String>,
+        /// How far the game is from the simulation, a number in [0, 2]: 0 = `sim`, 1 = `real`
+        /// (game.md section 11); wins over `profile`'s severity. Checked by the session, so that
+        /// a value of the wrong kind is answered naming this field.
+        severity: Option<serde_json::Value>,
         /// `sampled`, `left`, `right` or `random`.
         strategy: Option<String>,
         /// The episode's seed (random when absent).
@@ -58,10 +62,14 @@ pub enum ClientMessage {
         /// Opponent, or all.
         opponent: Option<usize>,
     },
-    /// Let the oracle set these concept groups to their true values at every step (empty: off).
+    /// Let the oracle watch these concept groups (empty: off): in `corrective` mode (the paper's
+    /// protocol, the default) it sets a group to its true value where the model mispredicts it,
+    /// in `overwrite` mode at every step.
     Oracle {
         /// The concepts.
         concepts: Vec<Concept>,
+        /// `corrective` (default) or `overwrite`; checked by the session, naming this field.
+        mode: Option<serde_json::Value>,
     },
     /// Fork the episode here into twins: `main` keeps the overrides, `twin` runs without any.
     Fork {},
@@ -182,6 +190,8 @@ pub struct Hello {
     pub models: Vec<ModelInfo>,
     /// Game profiles.
     pub profiles: Vec<String>,
+    /// Largest severity a `new_episode` may ask for (the smallest is 0).
+    pub max_severity: f32,
     /// Attacker strategy choices.
     pub strategies: Vec<String>,
     /// Action names, in index order.
@@ -227,8 +237,10 @@ pub struct EpisodeInfo {
     pub model: String,
     /// Team sizes.
     pub teams: String,
-    /// Game profile.
+    /// Game profile: `sim` (severity 0), `real` (severity 1) or `real@S`.
     pub profile: String,
+    /// How far the game is from the simulation: 0 = `sim`, 1 = `real`, up to `max_severity`.
+    pub severity: f32,
     /// How the strategy was chosen.
     pub strategy_choice: String,
     /// The attackers' strategy this episode.
@@ -360,8 +372,10 @@ pub struct TwinView {
 pub struct OverrideState {
     /// Operator overrides.
     pub overrides: Vec<OverrideItem>,
-    /// Concepts the oracle sets.
+    /// Concepts the oracle watches.
     pub oracle: Vec<Concept>,
+    /// How it intervenes on them: `corrective` or `overwrite`.
+    pub oracle_mode: OracleMode,
 }
 
 /// One operator override.
@@ -427,11 +441,14 @@ mod tests {
         let ok = [
             r#"{"type":"new_episode","model":"hard-2v2","profile":"real","strategy":"left","seed":3}"#,
             r#"{"type":"new_episode"}"#,
+            r#"{"type":"new_episode","severity":1.5}"#,
+            r#"{"type":"new_episode","profile":"sim","severity":0.5}"#,
             r#"{"type":"control","action":"play","speed":10}"#,
             r#"{"type":"override","defender":0,"concept":"strategy","value":"left"}"#,
             r#"{"type":"override","defender":null,"concept":"range","opponent":1,"value":true,"mode":"once"}"#,
             r#"{"type":"clear_override"}"#,
             r#"{"type":"oracle","concepts":["range","target"]}"#,
+            r#"{"type":"oracle","concepts":["range"],"mode":"overwrite"}"#,
             r#"{"type":"fork"}"#,
             r#"{"type":"unfork"}"#,
             r#"{"type":"seek","step":4}"#,

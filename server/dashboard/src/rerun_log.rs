@@ -82,8 +82,14 @@ impl RerunLog {
         let _ = self.rec.log(
             format!("{prefix}/events"),
             &TextLog::new(format!(
-                "episode {} started: model {}, {} on {}, attackers {} (seed {})",
-                info.episode, info.model, info.teams, info.profile, info.strategy, info.seed
+                "episode {} started: model {}, {} on {} (severity {}), attackers {} (seed {})",
+                info.episode,
+                info.model,
+                info.teams,
+                info.profile,
+                info.severity,
+                info.strategy,
+                info.seed
             )),
         );
     }
@@ -181,8 +187,9 @@ impl RerunLog {
         let _ = self.rec.log(
             format!("{prefix}/events"),
             &TextLog::new(format!(
-                "overrides: [{}]; oracle: [{}]",
+                "overrides: [{}]; oracle ({}): [{}]",
                 items.join("; "),
+                state.oracle_mode,
                 oracle.join(", ")
             )),
         );

@@ -1,7 +1,8 @@
 //! One browser session's state and logic, free of networking so that it can be tested directly:
 //! the episode (and its twin, when forked) stepped by the real simulator and the real concept
-//! policy, the operator's overrides and oracle groups, playback, the recorded steps, and batch
-//! comparisons. The server (`server.rs`) feeds it client messages and ticks, and sends what it
+//! policy, the operator's overrides and the oracle (the paper's corrective protocol by default),
+//! the game's severity (0 = `sim`, 1 = `real`, up to 2; game.md section 11), playback, the
+//! recorded steps, and batch comparisons. The server (`server.rs`) feeds it client messages and ticks, and sends what it
 //! returns.
 
 use crate::models::Model;
@@ -14,9 +15,10 @@ use crate::protocol::{
 use burn::tensor::Device;
 use intervene_policy::agent::{AgentStep, NodeOverrides, PolicyAgent, Sampling};
 use intervene_policy::loss::ConceptErrors;
+use intervene_sim::config::MAX_SEVERITY;
 use intervene_sim::rng::{derive_seed, Rng};
 use intervene_sim::stats::{fisher_exact, Proportion};
-use intervene_sim::{Action, Env, GameConfig, StrategyChoice};
+use intervene_sim::{Action, Env, GameConfig, OracleMode, StrategyChoice};
 use std::sync::Arc;
 
 /// Limits a session enforces on requests.
@@ -36,8 +38,26 @@ struct Track {
     rng: Rng,
     /// The policy's output on the current state (its actions run at the next step).
     step: AgentStep,
-    /// The overrides applied to that output.
-    applied: NodeOverrides,
+    /// The nodes forced in that output (operator overrides and the oracle's corrections).
+    forced: NodeOverrides,
+}
+
+/// The policy's output on `env`'s current state under `overrides` (operator nodes, and the oracle
+/// on the predictions), and the nodes that were forced.
+fn act(
+    agent: &mut PolicyAgent,
+    env: &Env,
+    overrides: &Overrides,
+    model: &Model,
+    rng: &mut Rng,
+) -> (AgentStep, NodeOverrides) {
+    let schema = model.policy.schema();
+    let nd = env.teams().defenders;
+    let operator = overrides.operator_nodes(schema, nd);
+    let oracle = overrides.oracle();
+    let step = agent.act_with_oracle(env, Some(&operator), oracle.as_ref(), Sampling::Sample, rng);
+    let forced = overrides.forced_nodes(schema, nd, &step);
+    (step, forced)
 }
 
 impl Track {
@@ -45,14 +65,13 @@ impl Track {
         let nd = env.teams().defenders;
         let mut agent = PolicyAgent::new(&model.policy, nd, device);
         let mut rng = Rng::new(derive_seed(env.seed(), 7));
-        let applied = overrides.node_overrides(model.policy.schema(), &env);
-        let step = agent.act(&env, Some(&applied), Sampling::Sample, &mut rng);
+        let (step, forced) = act(&mut agent, &env, overrides, model, &mut rng);
         Self {
             env,
             agent,
             rng,
             step,
-            applied,
+            forced,
         }
     }
 
@@ -63,13 +82,7 @@ impl Track {
             return false;
         }
         self.env.step(&self.step.actions);
-        self.applied = overrides.node_overrides(model.policy.schema(), &self.env);
-        self.step = self.agent.act(
-            &self.env,
-            Some(&self.applied),
-            Sampling::Sample,
-            &mut self.rng,
-        );
+        (self.step, self.forced) = act(&mut self.agent, &self.env, overrides, model, &mut self.rng);
         true
     }
 }
@@ -119,7 +132,8 @@ pub struct Session {
     device: Device,
     limits: SessionLimits,
     model: usize,
-    profile: String,
+    /// How far the game is from the simulation: 0 = `sim`, 1 = `real`, up to [`MAX_SEVERITY`].
+    severity: f32,
     choice: StrategyChoice,
     episode: u64,
     main: Track,
@@ -154,7 +168,7 @@ impl Session {
             device,
             limits,
             model: 0,
-            profile: "sim".into(),
+            severity: 0.0,
             choice: StrategyChoice::Sampled,
             episode: 0,
             main,
@@ -190,6 +204,7 @@ impl Session {
                 .iter()
                 .map(|s| s.to_string())
                 .collect(),
+            max_severity: MAX_SEVERITY,
             strategies: ["sampled", "left", "right", "random"]
                 .iter()
                 .map(|s| s.to_string())
@@ -213,10 +228,15 @@ impl Session {
         &self.models[self.model]
     }
 
+    /// The game of the session's episodes: the `sim` rules at the session's severity.
+    pub fn game(&self) -> GameConfig {
+        GameConfig::sim().with_severity(self.severity)
+    }
+
     /// Resets to a new episode with the current choices.
     fn begin(&mut self, seed: u64) {
-        let game = GameConfig::profile(&self.profile).expect("validated profile");
-        let mut env = Env::new(game, self.model().teams, self.choice).expect("built-in profile");
+        let mut env =
+            Env::new(self.game(), self.model().teams, self.choice).expect("a validated severity");
         env.reset(seed);
         self.episode += 1;
         self.twin = None;
@@ -238,7 +258,8 @@ impl Session {
             episode: self.episode,
             model: self.model().name.clone(),
             teams: self.model().teams.to_string(),
-            profile: self.profile.clone(),
+            profile: c.profile.clone(),
+            severity: c.reality.severity,
             strategy_choice: self.choice.to_string(),
             strategy: self.main.env.strategy().name().into(),
             seed: self.main.env.seed(),
@@ -260,6 +281,7 @@ impl Session {
         ServerMessage::Overrides(OverrideState {
             overrides: self.overrides.items.clone(),
             oracle: self.overrides.oracle.clone(),
+            oracle_mode: self.overrides.oracle_mode,
         })
     }
 
@@ -278,9 +300,35 @@ impl Session {
             ClientMessage::NewEpisode {
                 model,
                 profile,
+                severity,
                 strategy,
                 seed,
             } => {
+                // Everything is checked before anything changes: a refused request leaves the
+                // session as it was.
+                if let Some(p) = profile
+                    .as_deref()
+                    .filter(|p| GameConfig::profile(p).is_err())
+                {
+                    return Reply::one(error(
+                        ErrorCode::OutOfRange,
+                        format!("unknown profile `{p}` (sim or real)"),
+                    ));
+                }
+                // A severity wins over the profile's (sim is 0, real 1).
+                let severity = match (severity, profile.as_deref()) {
+                    (Some(v), _) => match severity_of(&v) {
+                        Ok(s) => Some(s),
+                        Err(e) => return Reply::one(e),
+                    },
+                    (None, Some(p)) => GameConfig::profile(p).ok().map(|g| g.reality.severity),
+                    (None, None) => None,
+                };
+                let choice = match strategy.map(|s| s.parse::<StrategyChoice>()) {
+                    Some(Err(e)) => return Reply::one(error(ErrorCode::OutOfRange, e)),
+                    Some(Ok(c)) => Some(c),
+                    None => None,
+                };
                 if let Some(name) = model {
                     match self.models.iter().position(|m| m.name == name) {
                         Some(i) => {
@@ -297,20 +345,11 @@ impl Session {
                         }
                     }
                 }
-                if let Some(p) = profile {
-                    if GameConfig::profile(&p).is_err() {
-                        return Reply::one(error(
-                            ErrorCode::OutOfRange,
-                            format!("unknown profile `{p}` (sim or real)"),
-                        ));
-                    }
-                    self.profile = p;
+                if let Some(s) = severity {
+                    self.severity = s;
                 }
-                if let Some(s) = strategy {
-                    match s.parse() {
-                        Ok(c) => self.choice = c,
-                        Err(e) => return Reply::one(error(ErrorCode::OutOfRange, e)),
-                    }
+                if let Some(c) = choice {
+                    self.choice = c;
                 }
                 let seed = seed.unwrap_or_else(|| self.seeds.next_u64() % 1_000_000);
                 self.playing = false;
@@ -396,7 +435,12 @@ impl Session {
                 self.overrides.clear(defender, concept, opponent);
                 Reply::one(self.override_state())
             }
-            ClientMessage::Oracle { concepts } => {
+            ClientMessage::Oracle { concepts, mode } => {
+                let mode = match mode.as_ref().map(oracle_mode_of) {
+                    None => OracleMode::default(),
+                    Some(Ok(m)) => m,
+                    Some(Err(e)) => return Reply::one(e),
+                };
                 let have = &self.model().policy.config.concepts;
                 if let Some(c) = concepts.iter().find(|c| !have.contains(c)) {
                     return Reply::one(error(
@@ -408,6 +452,7 @@ impl Session {
                 concepts.sort();
                 concepts.dedup();
                 self.overrides.oracle = concepts;
+                self.overrides.oracle_mode = mode;
                 Reply::one(self.override_state())
             }
             ClientMessage::Fork {} => {
@@ -481,6 +526,7 @@ impl Session {
                             .cloned()
                             .collect(),
                         oracle: self.overrides.oracle.clone(),
+                        oracle_mode: self.overrides.oracle_mode,
                     },
                     episodes,
                     seed,
@@ -575,14 +621,14 @@ impl Session {
                 predicted: slice(&s.predicted, d),
                 applied: slice(&s.applied, d),
                 oracle: slice(&s.oracle, d),
-                overridden: slice(&track.applied.mask, d)
+                overridden: slice(&track.forced.mask, d)
                     .iter()
                     .map(|&m| m != 0.0)
                     .collect(),
             })
             .collect();
         let mut errors = ConceptErrors::default();
-        errors.add(schema, &s.applied, &s.oracle);
+        errors.add(schema, &s.applied, &s.oracle, &s.valid);
         let twin = self.twin.as_ref().map(|t| {
             let (a, b) = (&self.main.step.probs, &t.track.step.probs);
             TwinView {
@@ -626,6 +672,38 @@ impl Session {
     }
 }
 
+/// A `severity` field's value: a finite number in [0, [`MAX_SEVERITY`]], checked as the game
+/// config checks `reality.severity`.
+fn severity_of(value: &serde_json::Value) -> Result<f32, ServerMessage> {
+    let Some(x) = value.as_f64() else {
+        return Err(error(
+            ErrorCode::BadMessage,
+            format!("severity must be a number from 0 to {MAX_SEVERITY} (got {value})"),
+        ));
+    };
+    let game = GameConfig::sim().with_severity(x as f32);
+    match game.validate() {
+        Ok(()) => Ok(x as f32),
+        Err(e) => Err(error(
+            ErrorCode::OutOfRange,
+            format!("severity must be a number from 0 to {MAX_SEVERITY} (got {value}): {e}"),
+        )),
+    }
+}
+
+/// An oracle message's `mode` field: `corrective` or `overwrite`.
+fn oracle_mode_of(value: &serde_json::Value) -> Result<OracleMode, ServerMessage> {
+    match value.as_str() {
+        Some(s) => s
+            .parse()
+            .map_err(|e: String| error(ErrorCode::OutOfRange, format!("mode: {e}"))),
+        None => Err(error(
+            ErrorCode::BadMessage,
+            format!("mode must be \"corrective\" or \"overwrite\" (got {value})"),
+        )),
+    }
+}
+
 impl BatchJob {
     /// Runs the comparison: the same episode seeds with and without the intervention. `progress`
     /// is called with (done, total) after each episode; `cancelled` stops early.
@@ -638,21 +716,26 @@ impl BatchJob {
         let teams = self.model.teams;
         let mut env = Env::new(self.game.clone(), teams, self.choice).ok()?;
         let mut agent = PolicyAgent::new(&self.model.policy, teams.defenders, device);
-        let schema = self.model.policy.schema().clone();
-        let none = Overrides::default();
+        let schema = self.model.policy.schema();
+        // The intervened arm: the held operator overrides and the oracle, as the live episode
+        // applies them; the plain arm: nothing.
+        let operator = self.overrides.operator_nodes(schema, teams.defenders);
+        let oracle = self.overrides.oracle();
+        let arms = [(Some(&operator), oracle.as_ref()), (None, None)];
         let mut wins = [0u64; 2];
         let total = 2 * self.episodes;
         let mut done = 0;
-        for (arm, overrides) in [&self.overrides, &none].into_iter().enumerate() {
+        for (arm, (operator, oracle)) in arms.into_iter().enumerate() {
             for k in 0..self.episodes {
                 if cancelled() {
                     return None;
                 }
-                let outcome = agent.play_episode(
+                let outcome = agent.play_episode_with_oracle(
                     &mut env,
                     derive_seed(self.seed, k),
                     Sampling::Sample,
-                    |env| Some(overrides.node_overrides(&schema, env)),
+                    oracle,
+                    |_| operator.cloned(),
                     |_, _| {},
                 );
                 wins[arm] += outcome.defenders_win() as u64;

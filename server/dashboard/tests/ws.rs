@@ -1,6 +1,6 @@
 //! The dashboard end to end over a real WebSocket, against a server on an ephemeral port: hello,
-//! frames, overrides reaching the concept layer, the oracle, twins, scrubbing, batches, exports,
-//! malformed input, limits, security and shutdown.
+//! frames, overrides reaching the concept layer, the oracle (corrective and overwrite), the live
+//! severity, twins, scrubbing, batches, exports, malformed input, limits, security and shutdown.
 
 use intervene_dashboard::client::Client;
 use intervene_dashboard::{start, RunningServer, ServerConfig};
@@ -215,6 +215,10 @@ async fn the_oracle_zeroes_the_concept_error_of_its_groups() {
         .unwrap();
     let o = c.recv_type("overrides", T).await.unwrap();
     assert_eq!(o["oracle"], json!(["range", "strategy", "target"]));
+    assert_eq!(
+        o["oracle_mode"], "corrective",
+        "the paper's protocol by default"
+    );
     for _ in 0..3 {
         let f = step(&mut c).await;
         for concept in ["range", "strategy", "target"] {
@@ -231,10 +235,9 @@ async fn the_oracle_zeroes_the_concept_error_of_its_groups() {
             .iter()
             .filter(|x| **x == true)
             .count();
-        assert_eq!(
-            forced,
-            4 + 3 + 2,
-            "Range 2x2, Strategy 3, Target 2 nodes forced"
+        assert!(
+            forced <= 4 + 3 + 2,
+            "at most Range 2x2, Strategy 3, Target 2 nodes forced ({forced})"
         );
     }
     // The oracle on a concept the model lacks is refused.
@@ -244,6 +247,212 @@ async fn the_oracle_zeroes_the_concept_error_of_its_groups() {
         .unwrap();
     let e = c.recv_type("error", T).await.unwrap();
     assert_eq!(e["code"], "unsupported");
+    s.shutdown().await;
+}
+
+/// Whether the oracle has a true value for group `g` of defender `d`: not where the defender is
+/// tagged, nor for a tagged opponent's Range, Orientation and Position (constants the model is not
+/// trained to predict, which the oracle leaves alone).
+fn has_truth(frame: &Value, d: usize, g: &Value) -> bool {
+    let alive = |team: &str, i: u64| {
+        frame["agents"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|a| a["team"] == team && a["index"] == i)
+            .unwrap()["alive"]
+            == true
+    };
+    alive("defender", d as u64) && g["opponent"].as_u64().is_none_or(|j| alive("attacker", j))
+}
+
+/// Whether the frame's prediction of group `g` for defender `d` is wrong, as the corrective
+/// oracle judges it (arg-max for discrete groups; Orientation off by more than pi/10, Position by
+/// more than 0.1); `None` when a continuous error sits too close to the tolerance to call.
+fn mispredicted(frame: &Value, d: usize, g: &Value) -> Option<bool> {
+    let (p, o) = (
+        nodes(frame, d, "predicted", g),
+        nodes(frame, d, "oracle", g),
+    );
+    let argmax = |v: &[f64]| (0..v.len()).fold(0, |best, i| if v[i] > v[best] { i } else { best });
+    if g["kind"] == "discrete" {
+        return Some(argmax(&p) != argmax(&o));
+    }
+    let tol = if g["concept"] == "orientation" {
+        std::f64::consts::PI / 10.0
+    } else {
+        0.1
+    };
+    let err = (p[0] - o[0]).abs();
+    ((err - tol).abs() > 1e-4).then_some(err > tol)
+}
+
+#[tokio::test]
+async fn the_corrective_oracle_forces_only_mispredicted_groups_and_overwrite_forces_all() {
+    let s = server().await;
+    let (mut c, hello, _) = open(&s).await;
+    let model = hello["models"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|m| m["variant"] == "hard")
+        .unwrap()["name"]
+        .clone();
+    // On `real` the hard model mispredicts often enough to see both kinds of group.
+    c.send(&json!({"type": "new_episode", "model": model, "severity": 1.0, "seed": 9, "strategy": "left"}))
+        .await
+        .unwrap();
+    let ep = c.recv_type("episode", T).await.unwrap();
+    c.recv_type("frame", T).await.unwrap();
+    let groups = ep["schema"]["groups"].as_array().unwrap().clone();
+    let j = ep["schema"]["node_labels"].as_array().unwrap().len();
+    let all = json!(["range", "strategy", "target", "orientation", "position"]);
+    c.send(&json!({"type": "oracle", "concepts": all}))
+        .await
+        .unwrap();
+    assert_eq!(
+        c.recv_type("overrides", T).await.unwrap()["oracle_mode"],
+        "corrective"
+    );
+    let (mut corrected, mut left_alone) = (0, 0);
+    for _ in 0..8 {
+        let f = step(&mut c).await;
+        for d in 0..2 {
+            let forced = f["defenders"][d]["overridden"].as_array().unwrap();
+            for g in &groups {
+                let Some(wrong) = mispredicted(&f, d, g) else {
+                    continue;
+                };
+                let wrong = wrong && has_truth(&f, d, g);
+                let (o, n) = (
+                    g["offset"].as_u64().unwrap() as usize,
+                    g["len"].as_u64().unwrap() as usize,
+                );
+                let marks: Vec<bool> = forced[o..o + n].iter().map(|x| x == true).collect();
+                assert!(
+                    marks.iter().all(|&m| m == wrong),
+                    "step {}, defender {d}, {}: forced {marks:?}, mispredicted {wrong}",
+                    f["step"],
+                    g["label"]
+                );
+                let applied = nodes(&f, d, "applied", g);
+                let want = nodes(&f, d, if wrong { "oracle" } else { "predicted" }, g);
+                for (a, w) in applied.iter().zip(&want) {
+                    assert!((a - w).abs() < 1e-5, "{}: applied {applied:?}", g["label"]);
+                }
+                if wrong {
+                    corrected += 1;
+                } else {
+                    left_alone += 1;
+                }
+            }
+        }
+    }
+    assert!(
+        left_alone > 0 && corrected > 0,
+        "both kinds of group were seen: corrected {corrected}, left to the model {left_alone}"
+    );
+    // Overwrite: every node of every group that has a true value, every step.
+    c.send(&json!({"type": "oracle", "concepts": all, "mode": "overwrite"}))
+        .await
+        .unwrap();
+    assert_eq!(
+        c.recv_type("overrides", T).await.unwrap()["oracle_mode"],
+        "overwrite"
+    );
+    // A bad mode is refused naming the field, and the oracle stays as it was.
+    for (bad, code) in [
+        (json!("sometimes"), "out_of_range"),
+        (json!(3), "bad_message"),
+    ] {
+        c.send(&json!({"type": "oracle", "concepts": ["range"], "mode": bad}))
+            .await
+            .unwrap();
+        let e = c.recv_type("error", T).await.unwrap();
+        assert_eq!(e["code"], code, "{e}");
+        assert!(e["message"].as_str().unwrap().contains("mode"), "{e}");
+    }
+    let f = step(&mut c).await;
+    for d in 0..2 {
+        let forced = f["defenders"][d]["overridden"].as_array().unwrap();
+        assert_eq!(forced.len(), j);
+        for g in &groups {
+            let (o, n) = (
+                g["offset"].as_u64().unwrap() as usize,
+                g["len"].as_u64().unwrap() as usize,
+            );
+            let want = has_truth(&f, d, g);
+            assert!(
+                forced[o..o + n].iter().all(|x| *x == want),
+                "overwrite, defender {d}, {}: forced {:?}",
+                g["label"],
+                &forced[o..o + n]
+            );
+        }
+    }
+    s.shutdown().await;
+}
+
+#[tokio::test]
+async fn severity_is_set_live_and_bad_values_are_refused_naming_the_field() {
+    let s = server().await;
+    let (mut c, hello, episode) = open(&s).await;
+    assert_eq!(hello["max_severity"], 2.0);
+    assert_eq!(episode["severity"], 0.0);
+    assert_eq!(episode["profile"], "sim");
+    for (msg, profile, severity) in [
+        (
+            json!({"type": "new_episode", "severity": 1.5}),
+            "real@1.5",
+            1.5,
+        ),
+        (
+            json!({"type": "new_episode", "profile": "real"}),
+            "real",
+            1.0,
+        ),
+        (json!({"type": "new_episode", "severity": 0}), "sim", 0.0),
+        (
+            json!({"type": "new_episode", "profile": "sim", "severity": 1}),
+            "real",
+            1.0,
+        ),
+        (
+            json!({"type": "new_episode", "severity": 0.5}),
+            "real@0.5",
+            0.5,
+        ),
+    ] {
+        c.send(&msg).await.unwrap();
+        let ep = c.recv_type("episode", T).await.unwrap();
+        assert_eq!(ep["profile"], profile, "{msg}");
+        assert_eq!(ep["severity"], severity, "{msg}");
+        c.recv_type("frame", T).await.unwrap();
+    }
+    for (bad, code) in [
+        (json!(3.0), "out_of_range"),
+        (json!(-1), "out_of_range"),
+        (json!(2.0001), "out_of_range"),
+        (json!("high"), "bad_message"),
+        (json!([1]), "bad_message"),
+    ] {
+        c.send(&json!({"type": "new_episode", "severity": bad}))
+            .await
+            .unwrap();
+        let e = c.recv_type("error", T).await.unwrap();
+        assert_eq!(e["code"], code, "severity {bad}: {e}");
+        assert!(
+            e["message"].as_str().unwrap().contains("severity"),
+            "names the field: {e}"
+        );
+    }
+    // The session survives, still at the last good severity.
+    let f = step(&mut c).await;
+    assert_eq!(f["step"], 1);
+    c.send(&json!({"type": "new_episode"})).await.unwrap();
+    let ep = c.recv_type("episode", T).await.unwrap();
+    assert_eq!(ep["severity"], 0.5);
+    assert_eq!(ep["profile"], "real@0.5");
     s.shutdown().await;
 }
 
