@@ -238,19 +238,33 @@ fn rollout_parallel(spec: &RolloutSpec, bar: &ProgressBar) -> Result<Tally> {
     Ok(tally)
 }
 
-/// `intervene calibrate`: the reference defenders' table.
-pub fn calibrate(episodes: u64, seed: u64) -> Result<()> {
-    let profiles = ["sim", "real"];
+/// `intervene calibrate`: the reference defenders' table, on both profiles, or on the `sim` rules
+/// at each of `severities` (0 = `sim`, 1 = `real`): how much of a policy's win rate at a severity
+/// the shifted game itself gives away.
+pub fn calibrate(episodes: u64, seed: u64, severities: Option<&[f32]>) -> Result<()> {
+    let games: Vec<(String, GameConfig)> = match severities {
+        None => ["sim", "real"]
+            .into_iter()
+            .map(|p| Ok((p.to_string(), GameConfig::profile(p)?)))
+            .collect::<Result<_>>()?,
+        Some(list) => list
+            .iter()
+            .map(|&s| {
+                let g = GameConfig::sim().with_severity(s);
+                g.validate()?;
+                Ok((g.profile.clone(), g))
+            })
+            .collect::<Result<_>>()?,
+    };
     let teams = [Teams::equal(2), Teams::equal(3), Teams::equal(5)];
-    let bar =
-        progress_bar(episodes * (profiles.len() * teams.len() * DefenderKind::ALL.len()) as u64);
+    let bar = progress_bar(episodes * (games.len() * teams.len() * DefenderKind::ALL.len()) as u64);
     let mut rows = Vec::new();
-    for profile in profiles {
+    for (profile, game) in &games {
         for t in teams {
             let mut cells = Vec::new();
             for policy in DefenderKind::ALL {
                 let spec = RolloutSpec {
-                    cfg: GameConfig::profile(profile)?,
+                    cfg: game.clone(),
                     teams: t,
                     strategy: StrategyChoice::Sampled,
                     policy,
@@ -263,7 +277,7 @@ pub fn calibrate(episodes: u64, seed: u64) -> Result<()> {
                     tally.steps as f64 / tally.episodes.max(1) as f64,
                 ));
             }
-            rows.push((profile, t, cells));
+            rows.push((profile.clone(), t, cells));
         }
     }
     bar.finish_and_clear();

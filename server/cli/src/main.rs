@@ -224,6 +224,9 @@ struct CalibrateArgs {
     /// Seed of every cell's seed sequence.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Instead of the two profiles, the `sim` rules at each of these severities (comma-separated, 0 to 2).
+    #[arg(long)]
+    severity: Option<String>,
 }
 
 #[derive(Args, Debug)]
@@ -251,7 +254,14 @@ fn main() -> Result<()> {
             };
             episodes::rollout(&spec, a.steps.as_deref(), a.json)
         }
-        Command::Calibrate(a) => episodes::calibrate(a.episodes, a.seed),
+        Command::Calibrate(a) => {
+            let severities = a
+                .severity
+                .as_deref()
+                .map(sweep::parse_severities)
+                .transpose()?;
+            episodes::calibrate(a.episodes, a.seed, severities.as_deref())
+        }
         Command::Serve(a) => serve(a),
         Command::Train(a) => {
             let concepts = a
