@@ -4,12 +4,20 @@
 //! of all rows), and the time of one PPO update on one minibatch of 32 sequences x 50 steps
 //! (forward + backward + global clip + Adam), with samples/s.
 //!
-//! Run: `cargo bench -p intervene-train --bench ppo_update` (`-- --iters 3` for more iterations).
+//! Then, where `python3 -c "import torch"` works, it runs `torch_reference.py` beside this file
+//! (the same network and update in PyTorch, one thread) right after each model's own measurement,
+//! for as many updates as it timed itself, and prints both medians and the ratio ours / PyTorch.
+//! Without torch it says how to get it and carries on.
+//!
+//! Run: `cargo bench -p intervene-train --bench ppo_update` (`-- --iters 3` for more iterations,
+//! `-- --model hard` for one model, `-- --no-torch` to skip the PyTorch reference,
+//! `-- --torch-threads N` to give PyTorch N threads; `INTERVENE_PYTHON` names another Python).
 
 use burn::tensor::Device;
 use intervene_policy::{ConceptPolicy, ModelConfig, Variant};
 use intervene_sim::{GameConfig, Teams};
 use intervene_train::{Ppo, TrainConfig};
+use std::process::{Command, Stdio};
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
@@ -27,6 +35,16 @@ fn main() {
         Some(v) => vec![v.parse().unwrap()],
         None => Variant::ALL.to_vec(),
     };
+    let torch_threads: usize = args
+        .iter()
+        .position(|a| a == "--torch-threads")
+        .and_then(|i| args.get(i + 1))
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(1);
+    let python = std::env::var("INTERVENE_PYTHON").unwrap_or_else(|_| "python3".into());
+    let no_torch = args.iter().any(|a| a == "--no-torch");
+    let torch = !no_torch && torch_available(&python);
+    let mut comparisons = Vec::new();
     let teams = Teams::equal(2);
     println!(
         "{:<6} {:>14} {:>14} {:>22} {:>16}",
@@ -43,13 +61,16 @@ fn main() {
         let mut ppo = Ppo::new(cfg.clone(), policy, &device, None).unwrap();
         ppo.iterate(); // warm up
         let (mut rollout_s, mut update_s, mut samples) = (0.0, 0.0, 0.0);
+        let per_iteration_minibatches = ppo.rows().div_ceil(cfg.minibatch_seqs);
+        let mut per_update_ms = Vec::new();
         for _ in 0..iters {
             let m = ppo.iterate();
             rollout_s += m.rollout_seconds;
             update_s += m.update_seconds;
             samples += (ppo.rows() * cfg.seq_len) as f64;
+            per_update_ms.push(m.update_seconds * 1e3 / per_iteration_minibatches as f64);
         }
-        let minibatches = (ppo.rows().div_ceil(cfg.minibatch_seqs) as u64 * iters) as f64;
+        let minibatches = (per_iteration_minibatches as u64 * iters) as f64;
         let per_update = update_s / minibatches;
         println!(
             "{:<6} {:>14.0} {:>14.0} {:>22.1} {:>16.0}",
@@ -59,5 +80,111 @@ fn main() {
             per_update * 1e3,
             (cfg.minibatch_seqs * cfg.seq_len) as f64 / per_update
         );
+        if torch && iters > 0 {
+            // Right after our own measurement, for as many minibatch updates as we timed.
+            let updates = minibatches as u64;
+            let ours = median(&mut per_update_ms);
+            comparisons.push((
+                variant,
+                ours,
+                run_torch(&python, variant, updates, torch_threads),
+            ));
+        }
     }
+    if !torch {
+        if !no_torch {
+            println!(
+                "PyTorch comparison skipped: `{python} -c \"import torch\"` fails; `pip install torch` \
+                 and rerun this bench to see PyTorch's time for the same update (benches/torch_reference.py)"
+            );
+        }
+        return;
+    }
+    println!(
+        "PyTorch reference (benches/torch_reference.py, {torch_threads} thread(s), same network \
+         with IterNorm, same 32x50 update; run after each model's own measurement):"
+    );
+    for (variant, ours, result) in comparisons {
+        match result {
+            Ok(t) => {
+                println!("{}", t.line);
+                println!(
+                    "ppo_update_vs_torch model={} ours_median={ours:.2} torch_median={:.2} \
+                     torch_min={:.2} ratio={:.2} (ours / PyTorch, ms per 32x50 update)",
+                    variant.name(),
+                    t.median,
+                    t.min,
+                    ours / t.median
+                );
+            }
+            Err(e) => println!("PyTorch reference for {} failed: {e}", variant.name()),
+        }
+    }
+}
+
+/// Median of per-iteration figures (the mean of the middle two for an even count).
+fn median(xs: &mut [f64]) -> f64 {
+    xs.sort_by(|a, b| a.total_cmp(b));
+    let n = xs.len();
+    if n % 2 == 1 {
+        xs[n / 2]
+    } else {
+        (xs[n / 2 - 1] + xs[n / 2]) / 2.0
+    }
+}
+
+/// Whether `python -c "import torch"` works.
+fn torch_available(python: &str) -> bool {
+    Command::new(python)
+        .args(["-c", "import torch"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success())
+}
+
+/// PyTorch's figures for one model: its machine-readable line, median and min in ms.
+struct TorchFigures {
+    line: String,
+    median: f64,
+    min: f64,
+}
+
+/// Runs the PyTorch reference for `updates` timed updates and reads its `torch_update_ms` line.
+fn run_torch(
+    python: &str,
+    variant: Variant,
+    updates: u64,
+    threads: usize,
+) -> Result<TorchFigures, String> {
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/benches/torch_reference.py");
+    let out = Command::new(python)
+        .arg(script)
+        .args(["--model", variant.name()])
+        .args(["--iters", &updates.to_string()])
+        .args(["--threads", &threads.to_string()])
+        .stdin(Stdio::null())
+        .output()
+        .map_err(|e| format!("could not run {python} {script}: {e}"))?;
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    if !out.status.success() {
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        let tail: Vec<&str> = stderr.lines().rev().take(5).collect();
+        let tail: Vec<&str> = tail.into_iter().rev().collect();
+        return Err(format!("{} ({})", out.status, tail.join(" | ")));
+    }
+    let line = stdout
+        .lines()
+        .find(|l| l.starts_with("torch_update_ms "))
+        .ok_or_else(|| format!("no `torch_update_ms` line in its output: {stdout}"))?;
+    let field = |name: &str| -> Result<f64, String> {
+        line.split_whitespace()
+            .find_map(|kv| kv.strip_prefix(name)?.strip_prefix('=')?.parse().ok())
+            .ok_or_else(|| format!("no {name}= in `{line}`"))
+    };
+    Ok(TorchFigures {
+        median: field("median")?,
+        min: field("min")?,
+        line: line.to_string(),
+    })
 }
