@@ -179,6 +179,21 @@ fn bad_inputs_get_clear_errors() {
         (vec!["rollout", "--profile", "moon"], "unknown profile"),
         (vec!["rollout", "--policy", "clever"], "unknown defender"),
         (vec!["rollout", "--strategy", "up"], "unknown strategy"),
+        (
+            vec!["train", "--frame", "polar", "--out", "/tmp/never"],
+            "unknown observation frame",
+        ),
+        (
+            vec![
+                "eval",
+                "--checkpoint",
+                "assets/models/hard-2v2",
+                "--oracle-mode",
+                "sometimes",
+            ],
+            "unknown oracle mode",
+        ),
+        (vec!["calibrate", "--severity", "2.5"], "reality.severity"),
     ] {
         let o = intervene(&args);
         assert!(!o.status.success(), "{args:?} should fail");
@@ -196,7 +211,8 @@ fn config_prints_complete_json_that_loads_back() {
     assert!(again.status.success(), "{}", stderr(&again));
     assert_eq!(stdout(&o), stdout(&again));
     let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
-    assert_eq!(v["reality"]["action_latency"], 1);
+    assert_eq!(v["reality"]["severity"], 1.0);
+    assert_eq!(v["observation"]["frame"], "egocentric");
 }
 
 #[test]
@@ -225,6 +241,15 @@ fn calibrate_prints_the_table() {
             .filter(|l| l.starts_with("| sim ") || l.starts_with("| real "))
             .count(),
         6
+    );
+    // At chosen severities instead of the two profiles: one row per severity and team size.
+    let o = intervene(&["calibrate", "-n", "10", "--severity", "0,0.5"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = stdout(&o);
+    assert_eq!(out.lines().filter(|l| l.starts_with("| sim ")).count(), 3);
+    assert_eq!(
+        out.lines().filter(|l| l.starts_with("| real@0.5 ")).count(),
+        3
     );
 }
 
