@@ -143,6 +143,8 @@ pub struct Env {
     /// Observations come from `seen` (noisy poses or finite differences) rather than the bodies.
     sensed: bool,
     tag_rule: TagRule,
+    /// Cosines of the attackers' engage and evade half-angles.
+    attacker_cones: (f32, f32),
 }
 
 impl Env {
@@ -196,6 +198,10 @@ impl Env {
                 range: cfg.tagging.range,
                 cos_half_angle: cfg.tagging.half_angle.cos(),
             },
+            attacker_cones: (
+                cfg.attackers.engage_half_angle.cos(),
+                cfg.attackers.evade_half_angle.cos(),
+            ),
             cfg,
         };
         env.reset(0);
@@ -333,20 +339,19 @@ impl Env {
             return Threats::default();
         }
         let t = &self.cfg.attackers;
-        let cos_engage = t.engage_half_angle.cos();
-        let cos_evade = t.evade_half_angle.cos();
-        let mut out = Threats {
-            can_tag: self.tag_rule.nearest(&self.bodies, self.teams, i).is_some(),
-            ..Threats::default()
-        };
+        let (cos_engage, cos_evade) = self.attacker_cones;
+        let mut out = Threats::default();
         let (mut best_engaged, mut best_threat) = (f32::INFINITY, f32::INFINITY);
         for d in &self.bodies[..self.teams.defenders] {
             if !d.alive {
                 continue;
             }
+            // One distance per pair: the defender sees the attacker along `-rel`.
             let r = relation(me, d);
-            let seen = relation(d, me);
-            let facing_me = seen.dist <= t.evade_range && seen.along >= seen.dist * cos_evade;
+            let seen_along =
+                -(d.dir[0] * (d.pos[0] - me.pos[0]) + d.dir[1] * (d.pos[1] - me.pos[1]));
+            out.can_tag |= self.tag_rule.taggable(r);
+            let facing_me = r.dist <= t.evade_range && seen_along >= r.dist * cos_evade;
             // A defender that is not facing this attacker is the better prey: rank it first.
             let rank = r.dist + if facing_me { t.engage_range } else { 0.0 };
             if r.dist <= t.engage_range && r.along >= r.dist * cos_engage && rank < best_engaged {
