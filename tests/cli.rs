@@ -476,3 +476,81 @@ fn serve_refuses_to_bind_beyond_loopback_without_a_token() {
     ]);
     assert!(!o.status.success() && stderr(&o).contains("--token"));
 }
+
+/// Runs `intervene` with `args` for at most `limit`; a run still going then is killed (a server
+/// that started), and its status has no exit code.
+fn intervene_for(args: &[&str], limit: std::time::Duration) -> Output {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_intervene"))
+        .args(args)
+        .env_remove("INTERVENE_TOKEN")
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("the binary runs");
+    let t0 = std::time::Instant::now();
+    while child.try_wait().unwrap().is_none() && t0.elapsed() < limit {
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    let _ = child.kill();
+    child.wait_with_output().unwrap()
+}
+
+#[test]
+fn serve_refuses_bad_numbers_and_short_tokens_naming_the_flag() {
+    let empty_models = scratch("no-models");
+    std::fs::create_dir_all(&empty_models).unwrap();
+    let models = empty_models.to_str().unwrap();
+    for (flag, value) in [
+        ("--max-rate", "NaN"),
+        ("--max-rate", "inf"),
+        ("--max-rate", "0"),
+        ("--max-rate", "-1"),
+        ("--max-rate", "1e308"),
+        ("--max-batch", "0"),
+        ("--max-batch", "100000000"),
+        ("--max-sessions", "0"),
+        ("--max-sessions", "100000000"),
+        ("--token", "short"),
+        ("--token", "fifteen-chars-x"),
+        ("--token", ""),
+        ("--allow-host", "http://evil.example"),
+        ("--allow-origin", "chrome-extension://abc"),
+    ] {
+        let arg = format!("{flag}={value}");
+        let o = intervene_for(
+            &["serve", "--port", "0", "--models", models, &arg],
+            std::time::Duration::from_secs(20),
+        );
+        assert!(
+            o.status.code().is_some_and(|c| c != 0),
+            "{arg} should be refused at once, not start a server: {}",
+            stdout(&o)
+        );
+        assert!(stderr(&o).contains(flag), "{arg}: {}", stderr(&o));
+    }
+    // Valid values still start the server (killed once it prints its address).
+    let o = intervene_for(
+        &[
+            "serve",
+            "--port",
+            "0",
+            "--models",
+            models,
+            "--max-rate",
+            "5",
+            "--max-batch",
+            "1",
+            "--token",
+            "0123456789abcdef",
+            "--allow-host",
+            "dash.example",
+        ],
+        std::time::Duration::from_secs(8),
+    );
+    assert!(
+        stdout(&o).contains("Intervene dashboard: http://"),
+        "{}{}",
+        stdout(&o),
+        stderr(&o)
+    );
+}

@@ -55,19 +55,23 @@ struct ServeArgs {
     /// Extra origin allowed to open WebSockets (repeatable), such as http://localhost:5173.
     #[arg(long = "allow-origin")]
     allow_origin: Vec<String>,
+    /// Extra host name accepted in the Host header besides localhost, 127.0.0.1, [::1] and the
+    /// bound address (repeatable), such as a reverse proxy's name; guards against DNS rebinding.
+    #[arg(long = "allow-host", value_name = "NAME")]
+    allow_host: Vec<String>,
     /// Folder of the UI's files.
     #[arg(long)]
     web: Option<PathBuf>,
     /// Folder of model checkpoints (one sub-folder per model).
     #[arg(long)]
     models: Option<PathBuf>,
-    /// Most concurrent sessions.
+    /// Most concurrent sessions (1 to 65536).
     #[arg(long, default_value_t = 256)]
     max_sessions: usize,
-    /// Largest batch comparison, in episodes.
+    /// Largest batch comparison, in episodes (1 to 100000).
     #[arg(long, default_value_t = 500)]
     max_batch: u64,
-    /// Client messages per second per session.
+    /// Client messages per second per session (finite, above 0, at most 10000).
     #[arg(long, default_value_t = 30.0)]
     max_rate: f64,
     /// Also write every session to this Rerun recording (.rrd).
@@ -357,6 +361,7 @@ fn serve(a: ServeArgs) -> Result<()> {
     cfg.public = a.public;
     cfg.token = a.token;
     cfg.allowed_origins = a.allow_origin;
+    cfg.allowed_hosts = a.allow_host;
     if let Some(w) = a.web {
         cfg.web_dir = w;
     }
@@ -372,6 +377,8 @@ fn serve(a: ServeArgs) -> Result<()> {
         (_, _, true) => Some(RerunTarget::Spawn),
         _ => None,
     };
+    // Every number and the token, before any model is loaded (the messages name the flag).
+    cfg.validate()?;
     anyhow::ensure!(
         cfg.web_dir.join("index.html").exists(),
         "no UI in {} (pass --web with the folder holding index.html)",

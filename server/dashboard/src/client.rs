@@ -57,8 +57,10 @@ impl Client {
 
     /// The next protocol message, within `timeout`.
     pub async fn recv(&mut self, timeout: Duration) -> Result<Value> {
+        // One deadline for the whole call: pings (skipped here) do not extend it.
+        let deadline = tokio::time::Instant::now() + timeout;
         loop {
-            let next = tokio::time::timeout(timeout, self.ws.next())
+            let next = tokio::time::timeout_at(deadline, self.ws.next())
                 .await
                 .map_err(|_| anyhow!("no message within {timeout:?}"))?;
             match next {
@@ -96,6 +98,28 @@ impl Client {
         self.recv_until(timeout, |m| m["type"] == kind).await
     }
 
+    /// Sends a text frame whose payload is not UTF-8 (not possible through [`Client::send_text`]).
+    pub async fn send_invalid_utf8(&mut self) -> Result<()> {
+        use tokio_tungstenite::tungstenite::protocol::frame::coding::{Data, OpCode};
+        use tokio_tungstenite::tungstenite::protocol::frame::Frame;
+        let frame = Frame::message(vec![b'{', 0xff, 0xfe, b'}'], OpCode::Data(Data::Text), true);
+        self.ws.send(Message::Frame(frame)).await.context("sending")
+    }
+
+    /// Reads, skipping messages, until the server closes the connection within `timeout`: the
+    /// close code it sent, or `None` when the connection ended without a close frame.
+    pub async fn recv_close(&mut self, timeout: Duration) -> Result<Option<u16>> {
+        let deadline = tokio::time::Instant::now() + timeout;
+        loop {
+            match tokio::time::timeout_at(deadline, self.ws.next()).await {
+                Err(_) => bail!("the server did not close the connection within {timeout:?}"),
+                Ok(Some(Ok(Message::Close(frame)))) => return Ok(frame.map(|f| f.code.into())),
+                Ok(Some(Ok(_))) => continue,
+                Ok(Some(Err(_)) | None) => return Ok(None),
+            }
+        }
+    }
+
     /// Closes the connection.
     pub async fn close(mut self) {
         let _ = self.ws.close(None).await;
@@ -105,27 +129,81 @@ impl Client {
 /// A minimal HTTP/1.1 GET on loopback: the status line with the headers, and the body (chunked
 /// bodies decoded). For tests of the dashboard's HTTP routes without an HTTP client crate.
 pub async fn http_get(addr: std::net::SocketAddr, path: &str) -> Result<(String, Vec<u8>)> {
+    http_request(addr, path, &[("Host", &addr.to_string())]).await
+}
+
+/// A minimal HTTP/1.1 GET on loopback with exactly these headers (give `Host` yourself, or leave
+/// it out to send none): the status line with the headers, and the body. A `101 Switching
+/// Protocols` answer (to a WebSocket upgrade) returns at once with an empty body; anything else
+/// reads the body to its `Content-Length` or to the end. Gives up after 20 s.
+pub async fn http_request(
+    addr: std::net::SocketAddr,
+    path: &str,
+    headers: &[(&str, &str)],
+) -> Result<(String, Vec<u8>)> {
+    tokio::time::timeout(Duration::from_secs(20), request(addr, path, headers))
+        .await
+        .map_err(|_| anyhow!("no answer from {addr} within 20 s"))?
+}
+
+async fn request(
+    addr: std::net::SocketAddr,
+    path: &str,
+    headers: &[(&str, &str)],
+) -> Result<(String, Vec<u8>)> {
     use tokio::io::{AsyncReadExt, AsyncWriteExt};
     let mut stream = TcpStream::connect(addr)
         .await
         .with_context(|| format!("connecting to {addr}"))?;
-    stream
-        .write_all(
-            format!("GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n").as_bytes(),
-        )
-        .await?;
-    let mut buf = Vec::new();
-    stream.read_to_end(&mut buf).await?;
-    let split = buf
-        .windows(4)
-        .position(|w| w == b"\r\n\r\n")
-        .ok_or_else(|| anyhow!("no end of headers"))?;
-    let head = String::from_utf8_lossy(&buf[..split]).into_owned();
-    let body = buf[split + 4..].to_vec();
-    let body = if head
-        .to_ascii_lowercase()
-        .contains("transfer-encoding: chunked")
+    let mut text = format!("GET {path} HTTP/1.1\r\n");
+    for (k, v) in headers {
+        text.push_str(&format!("{k}: {v}\r\n"));
+    }
+    if !headers
+        .iter()
+        .any(|(k, _)| k.eq_ignore_ascii_case("connection"))
     {
+        text.push_str("Connection: close\r\n");
+    }
+    text.push_str("\r\n");
+    stream.write_all(text.as_bytes()).await?;
+    let mut buf = Vec::new();
+    let mut chunk = [0u8; 4096];
+    let split = loop {
+        if let Some(p) = buf.windows(4).position(|w| w == b"\r\n\r\n") {
+            break p;
+        }
+        let n = stream.read(&mut chunk).await?;
+        if n == 0 {
+            bail!("the connection closed before the end of the headers");
+        }
+        buf.extend_from_slice(&chunk[..n]);
+    };
+    let head = String::from_utf8_lossy(&buf[..split]).into_owned();
+    if head.starts_with("HTTP/1.1 101") {
+        return Ok((head, Vec::new()));
+    }
+    let mut body = buf[split + 4..].to_vec();
+    let lower = head.to_ascii_lowercase();
+    let length = lower
+        .lines()
+        .find_map(|l| l.strip_prefix("content-length:"))
+        .and_then(|v| v.trim().parse::<usize>().ok());
+    match length {
+        Some(n) => {
+            while body.len() < n {
+                let got = stream.read(&mut chunk).await?;
+                if got == 0 {
+                    break;
+                }
+                body.extend_from_slice(&chunk[..got]);
+            }
+        }
+        None => {
+            stream.read_to_end(&mut body).await?;
+        }
+    }
+    let body = if lower.contains("transfer-encoding: chunked") {
         dechunk(&body)?
     } else {
         body

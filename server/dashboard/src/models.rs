@@ -1,6 +1,8 @@
 //! The models a dashboard can play: every checkpoint folder under the models directory
 //! (`assets/models/<name>/model.json` + `weights.bpk`), or freshly initialised stand-ins when a
 //! team size has none, so that the dashboard runs on a fresh clone before any training.
+//! A folder that does not load (a corrupt or hostile `model.json`, weights that do not fit) is
+//! skipped with a warning naming the file and the field; the server starts with the rest.
 
 use anyhow::{Context, Result};
 use burn::tensor::Device;
@@ -22,9 +24,20 @@ pub struct Model {
 }
 
 /// Every model folder in `dir`; untrained hard, soft and base 2v2 models are added for any variant
-/// missing there. Sorted so that the first is the model a new session opens on.
+/// missing there. Sorted so that the first is the model a new session opens on. Folders that do
+/// not load are skipped, each with a warning on stderr.
 pub fn load_models(dir: &Path, device: &Device) -> Result<Vec<Model>> {
+    let (models, skipped) = load_models_skipping(dir, device)?;
+    for why in &skipped {
+        eprintln!("warning: skipping a model: {why}");
+    }
+    Ok(models)
+}
+
+/// [`load_models`], returning the reasons for the skipped folders instead of printing them.
+pub fn load_models_skipping(dir: &Path, device: &Device) -> Result<(Vec<Model>, Vec<String>)> {
     let mut models = Vec::new();
+    let mut skipped = Vec::new();
     if dir.exists() {
         let mut entries: Vec<_> = std::fs::read_dir(dir)
             .with_context(|| format!("reading {}", dir.display()))?
@@ -36,11 +49,17 @@ pub fn load_models(dir: &Path, device: &Device) -> Result<Vec<Model>> {
             if !path.join("model.json").exists() {
                 continue;
             }
-            let policy = load_policy(&path, device)
-                .with_context(|| format!("loading the model in {}", path.display()))?;
+            // `load_policy` validates (and bounds) the description before allocating anything.
+            let policy = match load_policy(&path, device) {
+                Ok(p) => p,
+                Err(e) => {
+                    skipped.push(e.to_string());
+                    continue;
+                }
+            };
             let c = &policy.config;
             let teams = Teams {
-                defenders: c.obs_len / 7 - c.n_opponents,
+                defenders: c.obs_len / intervene_sim::OBS_PER_AGENT - c.n_opponents,
                 attackers: c.n_opponents,
             };
             models.push(Model {
@@ -83,5 +102,5 @@ pub fn load_models(dir: &Path, device: &Device) -> Result<Vec<Model>> {
         )
     };
     models.sort_by_key(rank);
-    Ok(models)
+    Ok((models, skipped))
 }

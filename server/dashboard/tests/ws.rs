@@ -789,3 +789,326 @@ async fn http_get(addr: std::net::SocketAddr, path: &str) -> (String, Vec<u8>) {
         .await
         .unwrap()
 }
+
+/// A WebSocket upgrade of `/ws` over a raw socket with this `Host` (and `Origin`, if given): the
+/// status code and the body.
+async fn upgrade_with(s: &RunningServer, host: &str, origin: Option<&str>) -> (u16, String) {
+    let mut headers = vec![
+        ("Host", host),
+        ("Upgrade", "websocket"),
+        ("Connection", "Upgrade"),
+        ("Sec-WebSocket-Version", "13"),
+        ("Sec-WebSocket-Key", "dGhlIHNhbXBsZSBub25jZQ=="),
+    ];
+    if let Some(o) = origin {
+        headers.push(("Origin", o));
+    }
+    request_with(s, "/ws", &headers).await
+}
+
+async fn request_with(s: &RunningServer, path: &str, headers: &[(&str, &str)]) -> (u16, String) {
+    let (head, body) = intervene_dashboard::client::http_request(s.addr, path, headers)
+        .await
+        .unwrap();
+    let code = head
+        .split_whitespace()
+        .nth(1)
+        .and_then(|c| c.parse().ok())
+        .unwrap_or(0);
+    (code, String::from_utf8_lossy(&body).into_owned())
+}
+
+#[tokio::test]
+async fn dns_rebinding_is_refused_by_host_and_origin_on_ws_and_api() {
+    let s = server().await;
+    let p = s.addr.port();
+    let evil = format!("evil.example:{p}");
+    let evil_origin = format!("http://evil.example:{p}");
+    let own = format!("127.0.0.1:{p}");
+    // A rebinding page controls both Host and Origin.
+    for (host, origin) in [
+        (evil.as_str(), Some(evil_origin.as_str())),
+        (evil.as_str(), None),
+        (&format!("localhost.evil.example:{p}"), None),
+        (&format!("127.0.0.1.evil.example:{p}"), None),
+        ("", None),
+    ] {
+        let (code, body) = upgrade_with(&s, host, origin).await;
+        assert_eq!(code, 403, "Host {host:?}, Origin {origin:?}: {body}");
+        assert!(body.len() < 200 && body.contains("Host"), "{body}");
+    }
+    // The Origin's scheme and host are checked too.
+    for origin in [
+        format!("chrome-extension://{own}"),
+        format!("file://{own}"),
+        "null".to_string(),
+        format!("http://evil.example:{p}"),
+        format!("http://localhost:{}", p.wrapping_add(1)),
+    ] {
+        let (code, body) = upgrade_with(&s, &own, Some(&origin)).await;
+        assert_eq!(code, 403, "Origin {origin}: {body}");
+        assert!(body.len() < 200 && body.contains("Origin"), "{body}");
+    }
+    // `/api/*` checks the Host as `/ws` does.
+    for path in [
+        "/api/health",
+        "/api/stats",
+        "/api/sessions/0000000000000000/export.jsonl",
+    ] {
+        let (code, body) = request_with(&s, path, &[("Host", &evil)]).await;
+        assert_eq!(code, 403, "{path}: {body}");
+        let (code, body) = request_with(
+            &s,
+            path,
+            &[
+                ("Host", &own),
+                ("Origin", &format!("chrome-extension://{own}")),
+            ],
+        )
+        .await;
+        assert_eq!(code, 403, "{path} from an extension: {body}");
+    }
+    // Legitimate use: loopback names, with or without a same-origin Origin.
+    for (host, origin) in [
+        (own.clone(), None),
+        (own.clone(), Some(format!("http://{own}"))),
+        (
+            format!("localhost:{p}"),
+            Some(format!("http://localhost:{p}")),
+        ),
+        (format!("LocalHost:{p}"), None),
+        (format!("[::1]:{p}"), Some(format!("http://[::1]:{p}"))),
+        ("localhost".to_string(), None),
+    ] {
+        let (code, body) = upgrade_with(&s, &host, origin.as_deref()).await;
+        assert_eq!(code, 101, "Host {host}, Origin {origin:?}: {body}");
+    }
+    let (code, body) =
+        request_with(&s, "/api/health", &[("Host", &format!("localhost:{p}"))]).await;
+    assert_eq!((code, body.as_str()), (200, "ok"));
+    let (code, _) = request_with(&s, "/api/stats", &[("Host", &own)]).await;
+    assert_eq!(code, 200);
+    s.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_burst_of_upgrades_never_makes_more_than_max_sessions() {
+    let s = server_with(|c| c.max_sessions = 5).await;
+    let u = url(&s);
+    let tasks: Vec<_> = (0..60)
+        .map(|_| {
+            let u = u.clone();
+            tokio::spawn(async move {
+                let mut c = Client::connect(&u).await?;
+                c.recv_type("hello", T).await?;
+                anyhow::Ok(c)
+            })
+        })
+        .collect();
+    let (mut open, mut refused) = (Vec::new(), 0);
+    for t in tasks {
+        match t.await.unwrap() {
+            Ok(c) => open.push(c),
+            Err(e) => {
+                assert!(format!("{e:#}").contains("503"), "refused with 503: {e:#}");
+                refused += 1;
+            }
+        }
+    }
+    let stats: Value = serde_json::from_slice(&http_get(s.addr, "/api/stats").await.1).unwrap();
+    assert_eq!(open.len(), 5, "{refused} refused; stats {stats}");
+    assert!(stats["sessions_opened"].as_u64().unwrap() <= 5, "{stats}");
+    assert!(stats["sessions"].as_u64().unwrap() <= 5, "{stats}");
+    // Closing one frees its slot for the next client.
+    open.pop().unwrap().close().await;
+    let t0 = std::time::Instant::now();
+    let mut again = None;
+    while again.is_none() && t0.elapsed() < Duration::from_secs(10) {
+        again = Client::connect(&u).await.ok();
+        if again.is_none() {
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+    }
+    assert!(again.is_some(), "a slot was freed");
+    assert!(Client::connect(&u).await.is_err(), "still at most 5");
+    s.shutdown().await;
+}
+
+#[tokio::test]
+async fn allowed_hosts_and_the_bound_address_pass_the_host_check() {
+    let s = server_with(|c| {
+        c.addr = "127.0.0.2:0".parse().unwrap();
+        c.allowed_hosts = vec!["dash.example".into()];
+    })
+    .await;
+    let p = s.addr.port();
+    for (host, origin, code) in [
+        (
+            format!("127.0.0.2:{p}"),
+            Some(format!("http://127.0.0.2:{p}")),
+            101,
+        ),
+        (
+            format!("dash.example:{p}"),
+            Some(format!("https://dash.example:{p}")),
+            101,
+        ),
+        (format!("Dash.Example:{p}"), None, 101),
+        (format!("localhost:{p}"), None, 101),
+        (format!("127.0.0.3:{p}"), None, 403),
+        (format!("other.example:{p}"), None, 403),
+        (format!("dash.example.evil:{p}"), None, 403),
+        (
+            format!("dash.example:{p}"),
+            Some(format!("http://other.example:{p}")),
+            403,
+        ),
+    ] {
+        let (got, body) = upgrade_with(&s, &host, origin.as_deref()).await;
+        assert_eq!(got, code, "Host {host}, Origin {origin:?}: {body}");
+    }
+    let (got, _) = request_with(&s, "/api/stats", &[("Host", &format!("dash.example:{p}"))]).await;
+    assert_eq!(got, 200);
+    s.shutdown().await;
+    // An allowed host is a bare name.
+    for bad in [
+        "http://dash.example",
+        "dash.example:80",
+        "dash.example/x",
+        "",
+    ] {
+        let mut cfg = ServerConfig::new();
+        cfg.addr = "127.0.0.1:0".parse().unwrap();
+        cfg.allowed_hosts = vec![bad.into()];
+        let e = start(cfg).await.err().expect(bad).to_string();
+        assert!(e.contains("--allow-host"), "{bad}: {e}");
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn stalled_clients_lose_their_slot_and_clients_that_read_keep_theirs() {
+    let s = server_with(|c| {
+        c.max_sessions = 3;
+        c.idle_timeout = Duration::from_millis(1500);
+        c.ping_interval = Duration::from_millis(250);
+        c.write_timeout = Duration::from_millis(1000);
+    })
+    .await;
+    // Reads (and so answers pings) but sends nothing itself.
+    let (mut reader, _, _) = open(&s).await;
+    // Upgrades, then neither reads nor sends.
+    let (mut silent, _, _) = open(&s).await;
+    // Asks for frames at full speed, then stops reading.
+    let (mut stopped, _, _) = open(&s).await;
+    stopped
+        .send(&json!({"type": "control", "action": "play", "speed": 30}))
+        .await
+        .unwrap();
+    assert!(Client::connect(&url(&s)).await.is_err(), "all 3 slots held");
+    // A raw socket that sends half an upgrade request holds no slot at all.
+    let mut half = tokio::net::TcpStream::connect(s.addr).await.unwrap();
+    tokio::io::AsyncWriteExt::write_all(&mut half, b"GET /ws HTTP/1.1\r\nHost: 127.0.0.1\r\n")
+        .await
+        .unwrap();
+    let t0 = std::time::Instant::now();
+    while t0.elapsed() < Duration::from_secs(4) {
+        match reader.recv(Duration::from_millis(300)).await {
+            Ok(m) => panic!("nothing was asked for, got {m}"),
+            Err(e) => assert!(
+                e.to_string().contains("no message within"),
+                "the reading client kept its session: {e}"
+            ),
+        }
+    }
+    let stats: Value = serde_json::from_slice(&http_get(s.addr, "/api/stats").await.1).unwrap();
+    assert_eq!(
+        stats["sessions"], 1,
+        "the two stalled sessions were closed: {stats}"
+    );
+    assert_eq!(stats["slots_in_use"], 1, "{stats}");
+    let mut fresh = Client::connect(&url(&s)).await.expect("a freed slot");
+    assert_eq!(fresh.recv(T).await.unwrap()["type"], "hello");
+    // The reading client still works.
+    step(&mut reader).await;
+    // The silent one finds its connection closed once it reads again.
+    assert!(silent.recv_until(T, |_| false).await.is_err());
+    assert!(stopped.recv_until(T, |_| false).await.is_err());
+    drop(half);
+    s.shutdown().await;
+}
+
+#[tokio::test]
+async fn close_codes_say_why_the_server_closed() {
+    let s = server().await;
+    let (mut c, _, _) = open(&s).await;
+    c.send_invalid_utf8().await.unwrap();
+    assert_eq!(c.recv_close(T).await.unwrap(), Some(1007), "invalid UTF-8");
+    // Over the protocol's limit but under the hard cap: an error reply, the session lives on.
+    let (mut c, _, _) = open(&s).await;
+    c.send_text(&"x".repeat(64 * 1024)).await.unwrap();
+    assert_eq!(c.recv_type("error", T).await.unwrap()["code"], "too_large");
+    // Over the hard cap (1 MiB): closed with 1009.
+    c.send_text(&"x".repeat((1 << 20) + 1)).await.unwrap();
+    assert_eq!(c.recv_close(T).await.unwrap(), Some(1009), "too big");
+    let (mut c, _, _) = open(&s).await;
+    s.shutdown().await;
+    assert_eq!(c.recv_close(T).await.unwrap(), Some(1001), "shutdown");
+}
+
+#[tokio::test]
+async fn a_corrupt_model_folder_is_skipped_and_the_server_starts_with_the_rest() {
+    use intervene_policy::{save_policy, ConceptPolicy, ModelConfig, Variant};
+    let dir = std::env::temp_dir().join(format!("intervene-ws-models-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let device = intervene_policy::device::cpu();
+    let policy = ConceptPolicy::init(ModelConfig::variant(Variant::Hard, 28, 2), &device);
+    save_policy(&dir.join("good-hard-2v2"), &policy).unwrap();
+    let description: Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.join("good-hard-2v2/model.json")).unwrap(),
+    )
+    .unwrap();
+    for (name, field, value) in [
+        ("bad-hidden", "hidden", json!(4_000_000)),
+        ("bad-variant", "variant", json!("evil")),
+        ("bad-opponents", "n_opponents", json!(1_000_000_000u64)),
+    ] {
+        save_policy(&dir.join(name), &policy).unwrap();
+        let mut d = description.clone();
+        d["model"][field] = value;
+        std::fs::write(dir.join(name).join("model.json"), d.to_string()).unwrap();
+    }
+    let t0 = std::time::Instant::now();
+    let (models, skipped) =
+        intervene_dashboard::models::load_models_skipping(&dir, &device).unwrap();
+    assert!(t0.elapsed() < Duration::from_secs(10), "fast");
+    assert_eq!(skipped.len(), 3, "{skipped:?}");
+    for (name, field) in [
+        ("bad-hidden", "hidden"),
+        ("bad-variant", "variant"),
+        ("bad-opponents", "n_opponents"),
+    ] {
+        assert!(
+            skipped
+                .iter()
+                .any(|w| w.contains(&format!("{name}/model.json"))
+                    && w.contains(&format!("`{field}`"))),
+            "{name}: {skipped:?}"
+        );
+    }
+    assert!(models
+        .iter()
+        .any(|m| m.name == "good-hard-2v2" && m.trained));
+    // Over a real socket: the server starts and offers the good model, not the bad ones.
+    let s = server_with(|c| c.models_dir = dir.clone()).await;
+    let (_c, hello, _) = open(&s).await;
+    let names: Vec<&str> = hello["models"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|m| m["name"].as_str().unwrap())
+        .collect();
+    assert!(names.contains(&"good-hard-2v2"), "{names:?}");
+    assert!(!names.iter().any(|n| n.starts_with("bad-")), "{names:?}");
+    s.shutdown().await;
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -17,7 +17,7 @@ use burn::module::Module;
 use burn::nn::{Initializer, Linear};
 use burn::tensor::activation::{relu, softmax};
 use burn::tensor::{Device, Tensor};
-use intervene_sim::{Action, Concept, ConceptKind, ConceptSchema, ObservationFrame};
+use intervene_sim::{Action, Concept, ConceptKind, ConceptSchema, ObservationFrame, OBS_PER_AGENT};
 use serde::{Deserialize, Serialize};
 
 /// The model's shape, saved beside every checkpoint.
@@ -97,6 +97,19 @@ pub fn soft_residual(n_opponents: usize) -> usize {
 }
 
 impl ModelConfig {
+    /// The variants a model description may name (`custom` is an ablation's concept subset).
+    pub const VARIANTS: [&'static str; 4] = ["hard", "soft", "base", "custom"];
+    /// Widest FC / LSTM / head layer accepted (the paper's models use 128).
+    pub const MAX_HIDDEN: usize = 1024;
+    /// Most opponents accepted.
+    pub const MAX_OPPONENTS: usize = 16;
+    /// Longest observation accepted: 32 agents of [`OBS_PER_AGENT`] floats.
+    pub const MAX_OBS_LEN: usize = OBS_PER_AGENT * 32;
+    /// Widest residual accepted.
+    pub const MAX_RESIDUAL: usize = 1024;
+    /// Most IterNorm iterations accepted.
+    pub const MAX_ITERNORM_ITERATIONS: usize = 10;
+
     /// One of the paper's variants for `n_opponents` opponents and observations of `obs_len`.
     pub fn variant(variant: Variant, obs_len: usize, n_opponents: usize) -> Self {
         let (concepts, residual) = match variant {
@@ -145,20 +158,61 @@ impl ModelConfig {
         ConceptSchema::new(self.n_opponents, &self.concepts)
     }
 
-    /// Checks the shape makes a model.
+    /// Checks the shape makes a model, before anything is allocated: every dimension is bounded
+    /// (see [`ModelConfig::MAX_HIDDEN`] and its neighbours), so a corrupt `model.json` is refused
+    /// rather than asking for terabytes. Errors name the field.
     pub fn validate(&self) -> Result<(), String> {
+        if !Self::VARIANTS.contains(&self.variant.as_str()) {
+            return Err(format!(
+                "`variant` is `{}`; expected one of {}",
+                self.variant,
+                Self::VARIANTS.join(", ")
+            ));
+        }
+        let bounded = |field: &str, value: usize, max: usize| {
+            if value == 0 || value > max {
+                Err(format!("`{field}` is {value}; it must be in 1..={max}"))
+            } else {
+                Ok(())
+            }
+        };
+        bounded("hidden", self.hidden, Self::MAX_HIDDEN)?;
+        bounded("n_opponents", self.n_opponents, Self::MAX_OPPONENTS)?;
+        bounded("obs_len", self.obs_len, Self::MAX_OBS_LEN)?;
+        bounded(
+            "iternorm_iterations",
+            self.iternorm_iterations,
+            Self::MAX_ITERNORM_ITERATIONS,
+        )?;
+        if self.residual > Self::MAX_RESIDUAL {
+            return Err(format!(
+                "`residual` is {}; it must be in 0..={}",
+                self.residual,
+                Self::MAX_RESIDUAL
+            ));
+        }
+        if self.obs_len % OBS_PER_AGENT != 0 || self.obs_len / OBS_PER_AGENT <= self.n_opponents {
+            return Err(format!(
+                "`obs_len` is {}; it must be {OBS_PER_AGENT} per agent, with at least one \
+                 defender beside the {} opponents (`n_opponents`)",
+                self.obs_len, self.n_opponents
+            ));
+        }
+        if !(0.0..=1.0).contains(&self.iternorm_momentum) {
+            return Err(format!(
+                "`iternorm_momentum` is {}; it must be in [0, 1]",
+                self.iternorm_momentum
+            ));
+        }
+        if !(self.iternorm_eps.is_finite() && self.iternorm_eps > 0.0) {
+            return Err(format!(
+                "`iternorm_eps` is {}; it must be finite and > 0",
+                self.iternorm_eps
+            ));
+        }
         let j = self.schema().len();
         if j + self.residual == 0 {
-            return Err("the bottleneck is empty: give concepts or a residual".into());
-        }
-        if self.obs_len == 0 || self.hidden == 0 || self.n_opponents == 0 {
-            return Err("obs_len, hidden and n_opponents must be positive".into());
-        }
-        if self.iternorm_iterations == 0
-            || !(0.0..=1.0).contains(&self.iternorm_momentum)
-            || self.iternorm_eps <= 0.0
-        {
-            return Err("IterNorm needs iterations >= 1, momentum in [0, 1] and eps > 0".into());
+            return Err("the bottleneck is empty: give `concepts` or a `residual`".into());
         }
         Ok(())
     }

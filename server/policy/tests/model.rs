@@ -428,3 +428,177 @@ fn corrupt_or_mismatched_checkpoints_give_clear_errors() {
         .to_string()
         .contains("cannot read"));
 }
+
+#[test]
+fn validate_refuses_huge_dimensions_and_unknown_variants_naming_the_field() {
+    let good = ModelConfig::variant(Variant::Hard, 28, 2);
+    assert_eq!(good.validate(), Ok(()));
+    for v in ["hard", "soft", "base", "custom"] {
+        let c = ModelConfig {
+            variant: v.into(),
+            ..good.clone()
+        };
+        assert_eq!(c.validate(), Ok(()), "variant {v}");
+    }
+    let cases: Vec<(&str, ModelConfig)> = vec![
+        (
+            "hidden",
+            ModelConfig {
+                hidden: 4_000_000,
+                ..good.clone()
+            },
+        ),
+        (
+            "hidden",
+            ModelConfig {
+                hidden: 1025,
+                ..good.clone()
+            },
+        ),
+        (
+            "hidden",
+            ModelConfig {
+                hidden: 0,
+                ..good.clone()
+            },
+        ),
+        (
+            "obs_len",
+            ModelConfig {
+                obs_len: 7 * 33,
+                ..good.clone()
+            },
+        ),
+        (
+            "obs_len",
+            ModelConfig {
+                obs_len: 29,
+                ..good.clone()
+            },
+        ),
+        (
+            "obs_len",
+            ModelConfig {
+                obs_len: 14,
+                ..good.clone()
+            },
+        ),
+        (
+            "n_opponents",
+            ModelConfig {
+                n_opponents: 17,
+                ..good.clone()
+            },
+        ),
+        (
+            "n_opponents",
+            ModelConfig {
+                n_opponents: usize::MAX,
+                ..good.clone()
+            },
+        ),
+        (
+            "residual",
+            ModelConfig {
+                residual: 1025,
+                ..good.clone()
+            },
+        ),
+        (
+            "iternorm_iterations",
+            ModelConfig {
+                iternorm_iterations: 11,
+                ..good.clone()
+            },
+        ),
+        (
+            "iternorm_iterations",
+            ModelConfig {
+                iternorm_iterations: 0,
+                ..good.clone()
+            },
+        ),
+        (
+            "iternorm_momentum",
+            ModelConfig {
+                iternorm_momentum: f64::NAN,
+                ..good.clone()
+            },
+        ),
+        (
+            "iternorm_eps",
+            ModelConfig {
+                iternorm_eps: f64::NAN,
+                ..good.clone()
+            },
+        ),
+        (
+            "iternorm_eps",
+            ModelConfig {
+                iternorm_eps: f64::INFINITY,
+                ..good.clone()
+            },
+        ),
+        (
+            "variant",
+            ModelConfig {
+                variant: "evil".into(),
+                ..good.clone()
+            },
+        ),
+        (
+            "variant",
+            ModelConfig {
+                variant: "".into(),
+                ..good.clone()
+            },
+        ),
+    ];
+    for (field, c) in cases {
+        let e = c.validate().expect_err(field);
+        assert!(e.contains(&format!("`{field}`")), "{field}: {e}");
+    }
+    // The largest accepted shape still validates.
+    let big = ModelConfig {
+        hidden: ModelConfig::MAX_HIDDEN,
+        residual: ModelConfig::MAX_RESIDUAL,
+        iternorm_iterations: ModelConfig::MAX_ITERNORM_ITERATIONS,
+        ..ModelConfig::variant(
+            Variant::Hard,
+            ModelConfig::MAX_OBS_LEN,
+            ModelConfig::MAX_OPPONENTS,
+        )
+    };
+    assert_eq!(big.validate(), Ok(()));
+}
+
+#[test]
+fn a_checkpoint_with_a_huge_hidden_width_fails_fast_naming_the_file_and_field() {
+    let device = dev();
+    let p = ConceptPolicy::init(ModelConfig::variant(Variant::Hard, 28, 2), &device);
+    let dir = scratch("huge");
+    save_policy(&dir, &p).unwrap();
+    for (field, value) in [
+        ("hidden", serde_json::json!(4_000_000)),
+        ("variant", serde_json::json!("evil")),
+    ] {
+        let mut file: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("model.json")).unwrap())
+                .unwrap();
+        file["model"][field] = value;
+        let mut file_dir = dir.clone();
+        file_dir.set_file_name(format!(
+            "{}-{field}",
+            dir.file_name().unwrap().to_string_lossy()
+        ));
+        save_policy(&file_dir, &p).unwrap();
+        std::fs::write(file_dir.join("model.json"), file.to_string()).unwrap();
+        let t0 = std::time::Instant::now();
+        let e = load_policy(&file_dir, &device).unwrap_err().to_string();
+        assert!(t0.elapsed() < std::time::Duration::from_secs(2), "fast");
+        assert!(
+            e.contains("model.json") && e.contains(&format!("`{field}`")),
+            "{field}: {e}"
+        );
+    }
+}
