@@ -2,8 +2,8 @@
 //! the episode (and its twin, when forked) stepped by the real simulator and the real concept
 //! policy, the operator's overrides and the oracle (the paper's corrective protocol by default),
 //! the game's severity (0 = `sim`, 1 = `real`, up to 2; game.md section 11), playback, the
-//! recorded steps, and batch comparisons. The server (`server.rs`) feeds it client messages and ticks, and sends what it
-//! returns.
+//! recorded steps, and batch comparisons. The server (`server.rs`) feeds it client messages and
+//! ticks, and sends what it returns.
 
 use crate::models::Model;
 use crate::overrides::Overrides;
