@@ -236,7 +236,18 @@ async function main() {
   });
 
   await check(`forcing Strategy = ${option} on defender 0 applies it on the next frame`, async () => {
-    const s0 = await stepOf('arena-main');
+    // A new episode (the severity check's) may still be waiting for its first frame: start from
+    // a frame of the current episode, so that the next frame is the one the override enters.
+    const { s0 } = await waitFor(
+      page,
+      'a frame of the current episode',
+      () => {
+        const step = Number(document.getElementById('arena-main').dataset.step);
+        return step >= 0 ? { s0: step } : null;
+      },
+      null,
+      snapshot,
+    );
     await page.click(`[data-testid="override-strategy-0-${option}"]`);
     await waitFor(
       page,
