@@ -5,7 +5,7 @@
 //! replaces every chosen group). Operator overrides win over the oracle on the nodes they share.
 
 use crate::protocol::{ErrorCode, OverrideItem, OverrideMode, ServerMessage};
-use intervene_policy::agent::{AgentStep, Oracle};
+use intervene_policy::agent::Oracle;
 use intervene_policy::NodeOverrides;
 use intervene_sim::{Concept, ConceptSchema, OracleMode, Strategy};
 
@@ -207,23 +207,6 @@ impl Overrides {
         (!self.oracle.is_empty()).then(|| Oracle::new(&self.oracle, self.oracle_mode))
     }
 
-    /// Every node forced at `step` (operator overrides, then the oracle's corrections of the
-    /// step's predictions): the same mask the policy agent applied, for display.
-    pub fn forced_nodes(
-        &self,
-        schema: &ConceptSchema,
-        n_defenders: usize,
-        step: &AgentStep,
-    ) -> NodeOverrides {
-        let mut out = self.operator_nodes(schema, n_defenders);
-        if let Some(oracle) = self.oracle().filter(|o| o.acts_on(schema)) {
-            if step.predicted.len() == out.mask.len() && !out.mask.is_empty() {
-                oracle.apply(schema, &step.predicted, &step.oracle, &step.valid, &mut out);
-            }
-        }
-        out
-    }
-
     /// The intervention in words (for batch results), counting defenders and opponents from 1
     /// as the schema's labels do.
     pub fn describe(&self) -> String {
@@ -257,6 +240,7 @@ impl Overrides {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use intervene_policy::agent::AgentStep;
     use serde_json::json;
 
     #[test]
@@ -352,8 +336,17 @@ mod tests {
             oracle: vec![Concept::Strategy, Concept::Target],
             ..Overrides::default()
         };
+        // What the policy agent lays on the step's predictions: the operator's nodes, then the
+        // oracle's corrections under them.
+        let forced_nodes = |o: &Overrides, step: &AgentStep| {
+            let mut n = o.operator_nodes(&s, 1);
+            if let Some(oracle) = o.oracle() {
+                oracle.apply(&s, &step.predicted, &step.oracle, &step.valid, &mut n);
+            }
+            n
+        };
         let forced = |o: &Overrides| -> Vec<usize> {
-            let n = o.forced_nodes(&s, 1, &step);
+            let n = forced_nodes(o, &step);
             (0..j).filter(|&i| n.mask[i] != 0.0).collect()
         };
         assert_eq!(forced(&o), vec![7, 8], "corrective: Target only");
@@ -369,7 +362,7 @@ mod tests {
             OverrideMode::Hold,
         )
         .unwrap();
-        let n = o.forced_nodes(&s, 1, &step);
+        let n = forced_nodes(&o, &step);
         assert_eq!(&n.values[7..9], &[1.0, 0.0], "the operator's Target wins");
         assert!(o
             .describe()
@@ -378,7 +371,7 @@ mod tests {
         let mut untrue = step.clone();
         untrue.valid[7..9].fill(0.0);
         o.items.clear();
-        let n = o.forced_nodes(&s, 1, &untrue);
+        let n = forced_nodes(&o, &untrue);
         assert!(n.mask.iter().all(|&m| m == 0.0), "{:?}", n.mask);
     }
 

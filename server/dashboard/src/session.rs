@@ -13,7 +13,7 @@ use crate::protocol::{
     ServerMessage, TwinView, PROTOCOL_VERSION,
 };
 use burn::tensor::Device;
-use intervene_policy::agent::{AgentStep, NodeOverrides, PolicyAgent, Sampling};
+use intervene_policy::agent::{AgentStep, PolicyAgent, Sampling};
 use intervene_policy::loss::ConceptErrors;
 use intervene_sim::config::MAX_SEVERITY;
 use intervene_sim::rng::{derive_seed, Rng};
@@ -36,28 +36,23 @@ struct Track {
     env: Env,
     agent: PolicyAgent,
     rng: Rng,
-    /// The policy's output on the current state (its actions run at the next step).
+    /// The policy's output on the current state (its actions run at the next step), with the
+    /// nodes that operator overrides and the oracle forced in it.
     step: AgentStep,
-    /// The nodes forced in that output (operator overrides and the oracle's corrections).
-    forced: NodeOverrides,
 }
 
 /// The policy's output on `env`'s current state under `overrides` (operator nodes, and the oracle
-/// on the predictions), and the nodes that were forced.
+/// on the predictions).
 fn act(
     agent: &mut PolicyAgent,
     env: &Env,
     overrides: &Overrides,
     model: &Model,
     rng: &mut Rng,
-) -> (AgentStep, NodeOverrides) {
-    let schema = model.policy.schema();
-    let nd = env.teams().defenders;
-    let operator = overrides.operator_nodes(schema, nd);
+) -> AgentStep {
+    let operator = overrides.operator_nodes(model.policy.schema(), env.teams().defenders);
     let oracle = overrides.oracle();
-    let step = agent.act_with_oracle(env, Some(&operator), oracle.as_ref(), Sampling::Sample, rng);
-    let forced = overrides.forced_nodes(schema, nd, &step);
-    (step, forced)
+    agent.act_with_oracle(env, Some(&operator), oracle.as_ref(), Sampling::Sample, rng)
 }
 
 impl Track {
@@ -65,13 +60,12 @@ impl Track {
         let nd = env.teams().defenders;
         let mut agent = PolicyAgent::new(&model.policy, nd, device);
         let mut rng = Rng::new(derive_seed(env.seed(), 7));
-        let (step, forced) = act(&mut agent, &env, overrides, model, &mut rng);
+        let step = act(&mut agent, &env, overrides, model, &mut rng);
         Self {
             env,
             agent,
             rng,
             step,
-            forced,
         }
     }
 
@@ -82,7 +76,7 @@ impl Track {
             return false;
         }
         self.env.step(&self.step.actions);
-        (self.step, self.forced) = act(&mut self.agent, &self.env, overrides, model, &mut self.rng);
+        self.step = act(&mut self.agent, &self.env, overrides, model, &mut self.rng);
         true
     }
 }
@@ -621,10 +615,7 @@ impl Session {
                 predicted: slice(&s.predicted, d),
                 applied: slice(&s.applied, d),
                 oracle: slice(&s.oracle, d),
-                overridden: slice(&track.forced.mask, d)
-                    .iter()
-                    .map(|&m| m != 0.0)
-                    .collect(),
+                overridden: slice(&s.forced, d).iter().map(|&m| m != 0.0).collect(),
             })
             .collect();
         let mut errors = ConceptErrors::default();

@@ -59,14 +59,6 @@ pub struct Oracle {
 }
 
 impl Oracle {
-    /// The paper's oracle on `concepts`: corrective, default tolerances.
-    pub fn corrective(concepts: &[Concept]) -> Self {
-        Self {
-            concepts: concepts.to_vec(),
-            ..Self::default()
-        }
-    }
-
     /// An oracle on `concepts` in `mode`.
     pub fn new(concepts: &[Concept], mode: OracleMode) -> Self {
         Self {
@@ -133,6 +125,9 @@ pub struct AgentStep {
     /// 1 where the oracle's concept carries information, 0 where it is a tagged agent's constant
     /// (left out of concept errors), `[n_defenders * j]`.
     pub valid: Vec<f32>,
+    /// 1 where a node was forced this step, by an operator override or the oracle: the mask the
+    /// policy's intervention applied, `[n_defenders * j]`.
+    pub forced: Vec<f32>,
 }
 
 /// A policy playing one env's defenders.
@@ -191,14 +186,13 @@ impl PolicyAgent {
         sampling: Sampling,
         rng: &mut Rng,
     ) -> AgentStep {
-        let watcher = oracle;
         let nd = self.n_defenders;
         let obs_len = env.observation_len();
         let schema = self.policy.schema();
         let j = schema.len();
         let mut obs = vec![0.0f32; nd * obs_len];
         let mut full = vec![0.0f32; env.concept_len()];
-        let mut oracle = vec![0.0f32; nd * j];
+        let mut truth = vec![0.0f32; nd * j];
         let mut valid = vec![0.0f32; nd * j];
         let mut full_valid = vec![0.0f32; env.concept_len()];
         for d in 0..nd {
@@ -210,21 +204,21 @@ impl PolicyAgent {
                 &mut obs[d * obs_len..(d + 1) * obs_len],
             );
             env.write_concepts(d, &mut full);
-            schema.select(&full, &mut oracle[d * j..(d + 1) * j]);
+            schema.select(&full, &mut truth[d * j..(d + 1) * j]);
         }
         let obs = Tensor::<3>::from_data(TensorData::new(obs, [nd, 1, obs_len]), &self.device);
         let start = if self.episode_start { 1.0 } else { 0.0 };
         let starts = Tensor::<2>::full([nd, 1], start, &self.device);
         self.episode_start = false;
         let encoded = self.policy.encode(obs, starts, self.state.clone());
-        let oracle_on = watcher.filter(|o| j > 0 && o.acts_on(schema));
+        let oracle_on = oracle.filter(|o| j > 0 && o.acts_on(schema));
         let combined = match (oracle_on, &encoded.predicted) {
             (Some(o), Some(pred)) => {
                 let pred: Vec<f32> = pred.clone().into_data().try_to_vec().expect("f32 concepts");
                 let mut combined = overrides
                     .cloned()
                     .unwrap_or_else(|| NodeOverrides::none(nd, j));
-                o.apply(schema, &pred, &oracle, &valid, &mut combined);
+                o.apply(schema, &pred, &truth, &valid, &mut combined);
                 Some(combined)
             }
             _ => overrides.cloned(),
@@ -259,8 +253,9 @@ impl PolicyAgent {
             values,
             predicted,
             applied,
-            oracle,
+            oracle: truth,
             valid,
+            forced: combined.map_or_else(|| vec![0.0; nd * j], |c| c.mask),
         }
     }
 }
@@ -334,7 +329,7 @@ mod tests {
         let truth = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0];
         // Defender 1 predicts right (wrong), defender 2 predicts right (correct).
         let pred = [0.2, 0.7, 0.1, 0.2, 0.7, 0.1];
-        let oracle = Oracle::corrective(&[Concept::Strategy]);
+        let oracle = Oracle::new(&[Concept::Strategy], OracleMode::Corrective);
         let valid = [1.0; 6];
         let mut o = NodeOverrides::none(2, 3);
         oracle.apply(&schema, &pred, &truth, &valid, &mut o);

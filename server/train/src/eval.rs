@@ -109,7 +109,7 @@ pub fn evaluate(
                     &step.valid,
                 );
                 if intervene {
-                    // Groups replaced this step: their first node was applied off-prediction.
+                    // Groups replaced this step: the oracle forced their first node.
                     for d in 0..nd {
                         for g in schema
                             .groups
@@ -117,7 +117,7 @@ pub fn evaluate(
                             .filter(|g| spec.oracle.contains(&g.concept))
                         {
                             let i = d * j + g.offset;
-                            replaced += (step.applied[i] != step.predicted[i]) as u64;
+                            replaced += (step.forced[i] != 0.0) as u64;
                         }
                     }
                     watched_total += (nd * watched) as u64;
