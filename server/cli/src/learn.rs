@@ -4,7 +4,6 @@ use anyhow::{bail, Context, Result};
 use burn::tensor::Device;
 use indicatif::{ProgressBar, ProgressStyle};
 use intervene_policy::agent::Sampling;
-use intervene_policy::checkpoint::load_model_config;
 use intervene_policy::{load_policy, ModelConfig, Variant};
 use intervene_sim::stats::{fisher_exact, mcnemar_paired};
 use intervene_sim::{Concept, GameConfig, ObservationFrame, OracleMode, StrategyChoice, Teams};
@@ -255,12 +254,9 @@ pub fn eval(req: EvalRequest) -> Result<()> {
     let mut results = Vec::new();
     for path in &req.checkpoints {
         let dir = resolve_checkpoint(path)?;
-        let model = load_model_config(&dir)?;
-        let teams = Teams {
-            defenders: model.obs_len / 7 - model.n_opponents,
-            attackers: model.n_opponents,
-        };
         let policy = load_policy(&dir, &req.device)?;
+        let model = policy.config.clone();
+        let teams = model.teams();
         let spec = |oracle: Vec<Concept>| EvalSpec {
             game: req.game.clone(),
             teams,

@@ -131,14 +131,10 @@ pub fn sweep(req: SweepRequest) -> Result<()> {
         let dir = crate::learn::resolve_checkpoint(path)?;
         let policy =
             load_policy(&dir, &req.device).with_context(|| format!("loading {}", dir.display()))?;
-        let c = &policy.config;
-        let teams = Teams {
-            defenders: c.obs_len / 7 - c.n_opponents,
-            attackers: c.n_opponents,
-        };
+        let teams = policy.config.teams();
         models.push(SweepModel {
             checkpoint: dir.display().to_string(),
-            label: crate::learn::model_label(c, teams),
+            label: crate::learn::model_label(&policy.config, teams),
             teams,
             policy,
         });

@@ -57,11 +57,7 @@ pub fn load_models_skipping(dir: &Path, device: &Device) -> Result<(Vec<Model>, 
                     continue;
                 }
             };
-            let c = &policy.config;
-            let teams = Teams {
-                defenders: c.obs_len / intervene_sim::OBS_PER_AGENT - c.n_opponents,
-                attackers: c.n_opponents,
-            };
+            let teams = policy.config.teams();
             models.push(Model {
                 name: entry.file_name().to_string_lossy().into_owned(),
                 teams,

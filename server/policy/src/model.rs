@@ -17,7 +17,9 @@ use burn::module::Module;
 use burn::nn::{Initializer, Linear};
 use burn::tensor::activation::{relu, softmax};
 use burn::tensor::{Device, Tensor};
-use intervene_sim::{Action, Concept, ConceptKind, ConceptSchema, ObservationFrame, OBS_PER_AGENT};
+use intervene_sim::{
+    Action, Concept, ConceptKind, ConceptSchema, ObservationFrame, Teams, OBS_PER_AGENT,
+};
 use serde::{Deserialize, Serialize};
 
 /// The model's shape, saved beside every checkpoint.
@@ -151,6 +153,15 @@ impl ModelConfig {
     pub fn with_frame(mut self, frame: ObservationFrame) -> Self {
         self.observation_frame = frame;
         self
+    }
+
+    /// The team sizes the model plays: its opponents, and the defenders the rest of its
+    /// observation describes (a validated config always has at least one).
+    pub fn teams(&self) -> Teams {
+        Teams {
+            defenders: self.obs_len / OBS_PER_AGENT - self.n_opponents,
+            attackers: self.n_opponents,
+        }
     }
 
     /// The concept layout.

@@ -602,3 +602,13 @@ fn a_checkpoint_with_a_huge_hidden_width_fails_fast_naming_the_file_and_field() 
         );
     }
 }
+
+#[test]
+fn a_model_knows_the_team_sizes_it_plays() {
+    assert_eq!(
+        ModelConfig::variant(Variant::Hard, 28, 2).teams(),
+        intervene_sim::Teams::equal(2)
+    );
+    let unequal = ModelConfig::variant(Variant::Base, 35, 3).teams();
+    assert_eq!((unequal.defenders, unequal.attackers), (2, 3));
+}
