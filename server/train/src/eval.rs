@@ -81,11 +81,13 @@ pub fn evaluate(
     let mut agent = PolicyAgent::new(policy, nd, device);
     let oracle = Oracle::new(&spec.oracle, spec.oracle_mode);
     let intervene = oracle.acts_on(&schema);
-    let watched = schema
+    // The first node of every group the oracle watches: forced there means the group was replaced.
+    let watched: Vec<usize> = schema
         .groups
         .iter()
         .filter(|g| spec.oracle.contains(&g.concept))
-        .count();
+        .map(|g| g.offset)
+        .collect();
     let (mut replaced, mut watched_total) = (0u64, 0u64);
     let mut wins = Vec::new();
     let mut by_strategy: BTreeMap<Strategy, (u64, u64)> = BTreeMap::new();
@@ -109,18 +111,13 @@ pub fn evaluate(
                     &step.valid,
                 );
                 if intervene {
-                    // Groups replaced this step: the oracle forced their first node.
                     for d in 0..nd {
-                        for g in schema
-                            .groups
+                        replaced += watched
                             .iter()
-                            .filter(|g| spec.oracle.contains(&g.concept))
-                        {
-                            let i = d * j + g.offset;
-                            replaced += (step.forced[i] != 0.0) as u64;
-                        }
+                            .filter(|&&o| step.forced[d * j + o] != 0.0)
+                            .count() as u64;
                     }
-                    watched_total += (nd * watched) as u64;
+                    watched_total += (nd * watched.len()) as u64;
                 }
             },
         );
