@@ -7,7 +7,9 @@ use intervene_policy::agent::Sampling;
 use intervene_policy::{load_policy, ModelConfig, Variant};
 use intervene_sim::stats::{fisher_exact, mcnemar_paired};
 use intervene_sim::{Concept, GameConfig, ObservationFrame, OracleMode, StrategyChoice, Teams};
-use intervene_train::{evaluate, EvalReport, EvalSpec, MetricsLine, Observer, RunEnd, TrainConfig};
+use intervene_train::{
+    evaluate, EvalReport, EvalSpec, MetricsLine, Observer, RunEnd, TrainConfig, UpdatePath,
+};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
@@ -37,6 +39,10 @@ pub struct TrainRequest {
     pub seed: u64,
     /// Compute device.
     pub device: Device,
+    /// The update path (new runs: fused on the CPU, autodiff elsewhere; resumed runs: their own).
+    pub update: Option<UpdatePath>,
+    /// Threads of the fused update.
+    pub threads: Option<usize>,
     /// Also log the metrics to this Rerun recording (`.rrd`).
     pub rerun_save: Option<PathBuf>,
     /// Also stream the metrics to a Rerun viewer at this URL.
@@ -97,9 +103,16 @@ impl Observer for Bar {
 
 /// Runs `intervene train`.
 pub fn train(req: TrainRequest) -> Result<()> {
+    let on_cpu = intervene_policy::device::is_cpu(&req.device);
+    let update = req.update.or((!on_cpu).then_some(UpdatePath::Autodiff));
+    if update == Some(UpdatePath::Fused) && !on_cpu {
+        bail!("--update fused runs on the CPU only; use --update autodiff with --device gpu");
+    }
     let start = if req.resume {
         intervene_train::Start::Resume {
             total_steps: req.steps,
+            update,
+            update_threads: req.threads,
         }
     } else {
         let obs_len = 7 * req.teams.total();
@@ -129,6 +142,12 @@ pub fn train(req: TrainRequest) -> Result<()> {
         cfg.seed = req.seed;
         if let Some(s) = req.steps {
             cfg.total_steps = s;
+        }
+        if let Some(u) = update {
+            cfg.update = u;
+        }
+        if let Some(t) = req.threads {
+            cfg.update_threads = t;
         }
         cfg.validate()
             .map_err(|e| anyhow::anyhow!("invalid training config: {e}"))?;

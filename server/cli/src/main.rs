@@ -120,6 +120,14 @@ struct TrainArgs {
     /// Compute device: cpu (or gpu, when built with --features gpu).
     #[arg(long, default_value = "cpu")]
     device: String,
+    /// How the update computes gradients: fused (the hand-written CPU pass; the default on the
+    /// CPU) or autodiff (burn's graph; the default, and the only choice, on a GPU). Also replaces
+    /// a resumed run's choice.
+    #[arg(long)]
+    update: Option<intervene_train::UpdatePath>,
+    /// Threads of the fused update (default 2). Also replaces a resumed run's.
+    #[arg(long)]
+    threads: Option<usize>,
     /// Also log the training metrics to this Rerun recording (.rrd).
     #[arg(long, conflicts_with = "rerun_connect")]
     rerun_save: Option<PathBuf>,
@@ -288,6 +296,8 @@ fn main() -> Result<()> {
                 device: intervene_policy::device::by_name(&a.device)
                     .map_err(anyhow::Error::msg)?
                     .autodiff(),
+                update: a.update,
+                threads: a.threads,
                 rerun_save: a.rerun_save,
                 rerun_connect: a.rerun_connect,
             })

@@ -24,3 +24,8 @@ pub fn by_name(name: &str) -> Result<Device, String> {
         other => Err(format!("unknown device `{other}` (available: {DEVICES})")),
     }
 }
+
+/// Whether `device` (autodiff or not) is the CPU backend.
+pub fn is_cpu(device: &Device) -> bool {
+    device.clone().inner() == cpu()
+}

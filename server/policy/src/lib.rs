@@ -5,6 +5,7 @@
 //!   interventions, policy and value heads) and its variants;
 //! - [`iternorm`]: the whitening layer; [`lstm`]: the recurrent layer with episode resets;
 //! - [`loss`]: focal loss and the concept loss;
+//! - [`fused`]: the network's training-mode forward and backward by hand, for fast CPU updates;
 //! - [`checkpoint`]: config + weights on disk, with clear errors;
 //! - [`device`]: the backend choice (CPU by default, wgpu behind the `gpu` feature).
 
@@ -13,6 +14,7 @@
 pub mod agent;
 pub mod checkpoint;
 pub mod device;
+pub mod fused;
 pub mod iternorm;
 pub mod loss;
 pub mod lstm;

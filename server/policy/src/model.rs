@@ -261,9 +261,9 @@ fn linear(d_in: usize, d_out: usize, gain: f64, device: &Device) -> Linear {
 /// FC, ReLU, FC, ReLU, linear.
 #[derive(Module, Debug)]
 pub struct Head {
-    l1: Linear,
-    l2: Linear,
-    out: Linear,
+    pub(crate) l1: Linear,
+    pub(crate) l2: Linear,
+    pub(crate) out: Linear,
 }
 
 impl Head {
@@ -285,13 +285,13 @@ impl Head {
 /// The network's parameters (a burn module); [`ConceptPolicy`] pairs it with its layout.
 #[derive(Module, Debug)]
 pub struct PolicyNet {
-    fc1: Linear,
-    fc2: Linear,
-    lstm: FusedLstm,
-    bottleneck: Linear,
-    norm: IterNorm,
-    policy: Head,
-    value: Head,
+    pub(crate) fc1: Linear,
+    pub(crate) fc2: Linear,
+    pub(crate) lstm: FusedLstm,
+    pub(crate) bottleneck: Linear,
+    pub(crate) norm: IterNorm,
+    pub(crate) policy: Head,
+    pub(crate) value: Head,
 }
 
 /// Where each concept's nodes sit, and how they are normalised.

@@ -1,22 +1,25 @@
 //! Benchmark: training throughput of the concept policy models on the CPU backend.
 //!
-//! Prints, per model (2v2): rollout throughput (env steps/s and samples/s, inference in batches
-//! of all rows), and the time of one PPO update on one minibatch of 32 sequences x 50 steps
-//! (forward + backward + global clip + Adam), with samples/s.
+//! Prints, per model (2v2) and per update path (burn's autodiff graph; the fused CPU pass on one
+//! and on two threads): rollout throughput (env steps/s and samples/s, inference in batches of
+//! all rows), the time of one PPO update on one minibatch of 32 sequences x 50 steps (forward +
+//! backward + global clip + Adam) with samples/s, and the samples/s of a whole default training
+//! iteration (the rollout plus five epochs of updates).
 //!
 //! Then, where `python3 -c "import torch"` works, it runs `torch_reference.py` beside this file
 //! (the same network and update in PyTorch, one thread) right after each model's own measurement,
-//! for as many updates as it timed itself, and prints both medians and the ratio ours / PyTorch.
-//! Without torch it says how to get it and carries on.
+//! for as many updates as it timed itself, and prints both medians and the ratio of the fused
+//! one-thread update to PyTorch. Without torch it says how to get it and carries on.
 //!
 //! Run: `cargo bench -p intervene-train --bench ppo_update` (`-- --iters 3` for more iterations,
-//! `-- --model hard` for one model, `-- --no-torch` to skip the PyTorch reference,
-//! `-- --torch-threads N` to give PyTorch N threads; `INTERVENE_PYTHON` names another Python).
+//! `-- --model hard` for one model, `-- --paths fused1,fused2` for some paths only, `-- --no-torch`
+//! to skip the PyTorch reference, `-- --torch-threads N` to give PyTorch N threads;
+//! `INTERVENE_PYTHON` names another Python).
 
 use burn::tensor::Device;
 use intervene_policy::{ConceptPolicy, ModelConfig, Variant};
 use intervene_sim::{GameConfig, Teams};
-use intervene_train::{Ppo, TrainConfig};
+use intervene_train::{Ppo, TrainConfig, UpdatePath};
 use std::process::{Command, Stdio};
 
 fn main() {
@@ -43,47 +46,86 @@ fn main() {
         .unwrap_or(1);
     let python = std::env::var("INTERVENE_PYTHON").unwrap_or_else(|_| "python3".into());
     let no_torch = args.iter().any(|a| a == "--no-torch");
+    // Which update paths to time: `--paths autodiff,fused1,fused2` (the default).
+    let paths: Vec<(UpdatePath, usize)> = args
+        .iter()
+        .position(|a| a == "--paths")
+        .and_then(|i| args.get(i + 1))
+        .map_or("autodiff,fused1,fused2", |s| s.as_str())
+        .split(',')
+        .map(|p| match p {
+            "autodiff" => (UpdatePath::Autodiff, 1),
+            other => {
+                let threads = other
+                    .strip_prefix("fused")
+                    .and_then(|n| n.parse().ok())
+                    .unwrap_or_else(|| panic!("unknown path `{other}` (autodiff or fusedN)"));
+                (UpdatePath::Fused, threads)
+            }
+        })
+        .collect();
     let torch = !no_torch && torch_available(&python);
     let mut comparisons = Vec::new();
     let teams = Teams::equal(2);
     println!(
-        "{:<6} {:>14} {:>14} {:>22} {:>16}",
-        "model", "env steps/s", "samples/s", "ms per 32x50 update", "update samples/s"
+        "{:<6} {:<12} {:>12} {:>12} {:>20} {:>15} {:>16}",
+        "model",
+        "update",
+        "env steps/s",
+        "samples/s",
+        "ms per 32x50 update",
+        "update samples/s",
+        "iteration sps*"
     );
     for variant in variants {
-        let device = Device::flex().autodiff();
-        device.seed(0);
-        let model = ModelConfig::variant(variant, 7 * teams.total(), teams.attackers);
-        let mut cfg = TrainConfig::new(teams, GameConfig::sim(), model.clone());
-        // One epoch over the batch: update time per minibatch is total update time / minibatches.
-        cfg.epochs = 1;
-        let policy = ConceptPolicy::init(model, &device);
-        let mut ppo = Ppo::new(cfg.clone(), policy, &device, None).unwrap();
-        ppo.iterate(); // warm up
-        let (mut rollout_s, mut update_s, mut samples) = (0.0, 0.0, 0.0);
-        let per_iteration_minibatches = ppo.rows().div_ceil(cfg.minibatch_seqs);
-        let mut per_update_ms = Vec::new();
-        for _ in 0..iters {
-            let m = ppo.iterate();
-            rollout_s += m.rollout_seconds;
-            update_s += m.update_seconds;
-            samples += (ppo.rows() * cfg.seq_len) as f64;
-            per_update_ms.push(m.update_seconds * 1e3 / per_iteration_minibatches as f64);
+        let mut fused_one_thread = None;
+        for &(path, threads) in &paths {
+            let device = Device::flex().autodiff();
+            device.seed(0);
+            let model = ModelConfig::variant(variant, 7 * teams.total(), teams.attackers);
+            let mut cfg = TrainConfig::new(teams, GameConfig::sim(), model.clone());
+            // One epoch over the batch: update time per minibatch is total update time / minibatches.
+            cfg.epochs = 1;
+            cfg.update = path;
+            cfg.update_threads = threads;
+            let policy = ConceptPolicy::init(model, &device);
+            let mut ppo = Ppo::new(cfg.clone(), policy, &device, None).unwrap();
+            ppo.iterate(); // warm up
+            let (mut rollout_s, mut update_s, mut samples) = (0.0, 0.0, 0.0);
+            let per_iteration_minibatches = ppo.rows().div_ceil(cfg.minibatch_seqs);
+            let mut per_update_ms = Vec::new();
+            for _ in 0..iters {
+                let m = ppo.iterate();
+                rollout_s += m.rollout_seconds;
+                update_s += m.update_seconds;
+                samples += (ppo.rows() * cfg.seq_len) as f64;
+                per_update_ms.push(m.update_seconds * 1e3 / per_iteration_minibatches as f64);
+            }
+            let minibatches = (per_iteration_minibatches as u64 * iters) as f64;
+            let per_update = update_s / minibatches;
+            // What `intervene train` gets with its default 5 epochs: one rollout, five passes.
+            let epochs = TrainConfig::new(teams, GameConfig::sim(), cfg.model.clone()).epochs;
+            let iteration_sps = samples / (rollout_s + epochs as f64 * update_s);
+            let label = match path {
+                UpdatePath::Autodiff => "autodiff".to_string(),
+                UpdatePath::Fused => format!("fused x{threads}"),
+            };
+            println!(
+                "{:<6} {:<12} {:>12.0} {:>12.0} {:>20.1} {:>15.0} {:>16.0}",
+                variant.name(),
+                label,
+                samples / teams.defenders as f64 / rollout_s,
+                samples / rollout_s,
+                per_update * 1e3,
+                (cfg.minibatch_seqs * cfg.seq_len) as f64 / per_update,
+                iteration_sps,
+            );
+            if path == UpdatePath::Fused && threads == 1 {
+                fused_one_thread = Some((median(&mut per_update_ms), minibatches as u64));
+            }
         }
-        let minibatches = (per_iteration_minibatches as u64 * iters) as f64;
-        let per_update = update_s / minibatches;
-        println!(
-            "{:<6} {:>14.0} {:>14.0} {:>22.1} {:>16.0}",
-            variant.name(),
-            samples / teams.defenders as f64 / rollout_s,
-            samples / rollout_s,
-            per_update * 1e3,
-            (cfg.minibatch_seqs * cfg.seq_len) as f64 / per_update
-        );
-        if torch && iters > 0 {
+        if let (true, Some((ours, updates))) = (torch && iters > 0, fused_one_thread) {
             // Right after our own measurement, for as many minibatch updates as we timed.
-            let updates = minibatches as u64;
-            let ours = median(&mut per_update_ms);
             comparisons.push((
                 variant,
                 ours,
@@ -91,6 +133,10 @@ fn main() {
             ));
         }
     }
+    println!(
+        "* samples/s of a whole training iteration with the default 5 epochs: this rollout plus \
+         five times this update"
+    );
     if !torch {
         if !no_torch {
             println!(
@@ -102,7 +148,8 @@ fn main() {
     }
     println!(
         "PyTorch reference (benches/torch_reference.py, {torch_threads} thread(s), same network \
-         with IterNorm, same 32x50 update; run after each model's own measurement):"
+         with IterNorm, same 32x50 update; run after each model's own measurement), against the \
+         fused update on one thread:"
     );
     for (variant, ours, result) in comparisons {
         match result {

@@ -71,7 +71,58 @@ pub struct TrainConfig {
     pub eval_episodes: u64,
     /// Save `latest` every this many iterations.
     pub checkpoint_every: u64,
+    /// How the update computes gradients: `fused` (the hand-written CPU pass of
+    /// `intervene_policy::fused`, the default) or `autodiff` (burn's graph, on any device; the
+    /// reference, and the only choice on a GPU). Runs saved before the option used `autodiff`'s
+    /// arithmetic; both give the same gradients to rounding.
+    #[serde(default)]
+    pub update: UpdatePath,
+    /// Threads of the fused update: each minibatch's sequences are split into this many parts. A
+    /// run is deterministic given its seed and this number.
+    #[serde(default = "default_update_threads")]
+    pub update_threads: usize,
 }
+
+/// How [`TrainConfig::update`] computes gradients.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum UpdatePath {
+    /// The fused CPU pass.
+    #[default]
+    Fused,
+    /// burn's autodiff graph.
+    Autodiff,
+}
+
+impl std::fmt::Display for UpdatePath {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            UpdatePath::Fused => "fused",
+            UpdatePath::Autodiff => "autodiff",
+        })
+    }
+}
+
+impl std::str::FromStr for UpdatePath {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "fused" => Ok(UpdatePath::Fused),
+            "autodiff" => Ok(UpdatePath::Autodiff),
+            other => Err(format!(
+                "unknown update `{other}` (expected fused or autodiff)"
+            )),
+        }
+    }
+}
+
+/// Both cores of the 2-core machine this project is sized for.
+fn default_update_threads() -> usize {
+    2
+}
+
+/// Most threads the fused update accepts.
+pub const MAX_UPDATE_THREADS: usize = 64;
 
 impl TrainConfig {
     /// The defaults for a model on a game.
@@ -104,6 +155,8 @@ impl TrainConfig {
             eval_every: 10,
             eval_episodes: 100,
             checkpoint_every: 5,
+            update: UpdatePath::Fused,
+            update_threads: default_update_threads(),
         }
     }
 
@@ -155,6 +208,12 @@ impl TrainConfig {
         ];
         if let Some((name, _)) = positive.iter().find(|(_, v)| *v == 0) {
             return Err(format!("{name} must be at least 1"));
+        }
+        if !(1..=MAX_UPDATE_THREADS).contains(&self.update_threads) {
+            return Err(format!(
+                "update_threads is {}; it must be in 1..={MAX_UPDATE_THREADS}",
+                self.update_threads
+            ));
         }
         if !(0.0..=1.0).contains(&self.gamma) || !(0.0..=1.0).contains(&self.gae_lambda) {
             return Err("gamma and gae_lambda must lie in [0, 1]".into());

@@ -2,6 +2,8 @@
 //!
 //! - [`config`]: every hyperparameter, saved beside each checkpoint;
 //! - [`ppo`]: recurrent MAPPO with the concept loss (rollout, GAE, update);
+//! - [`ppo_loss`]: the same minibatch loss on flat vectors with its output gradients, for the
+//!   fused CPU update;
 //! - [`gae`], [`valuenorm`]: advantage estimation and return normalisation;
 //! - [`run`]: the training loop with checkpoints, resume, best-by-evaluation and metrics files;
 //! - [`eval`]: win rates, intervened win rates and concept errors over fixed seeds;
@@ -14,10 +16,11 @@ pub mod eval;
 pub mod gae;
 pub mod plot;
 pub mod ppo;
+pub mod ppo_loss;
 pub mod run;
 pub mod valuenorm;
 
-pub use config::TrainConfig;
+pub use config::{TrainConfig, UpdatePath};
 pub use eval::{evaluate, EvalReport, EvalSpec};
 pub use ppo::{IterationMetrics, Ppo};
 pub use run::{train, MetricsLine, Observer, RunEnd, Start};

@@ -18,14 +18,16 @@
 //! statistics), the loss in training mode (batch statistics). The mean importance ratio of the
 //! first minibatch of every update is logged as `ratio_start`; it should be close to 1.
 
-use crate::config::TrainConfig;
+use crate::config::{TrainConfig, UpdatePath};
 use crate::gae::gae;
+use crate::ppo_loss::{ppo_loss, LossCoefficients, LossTargets};
 use crate::valuenorm::ValueNorm;
 use burn::module::{Module, ModuleVisitor, Param};
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::activation::{log_softmax, softmax};
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use intervene_policy::agent::{choose, Sampling};
+use intervene_policy::fused::{update_running_statistics, FusedPass, Minibatch, Params};
 use intervene_policy::loss::{concept_loss, ConceptErrors, LossLayout};
 use intervene_policy::{ConceptPolicy, LstmState};
 use intervene_sim::rng::{derive_seed, Rng};
@@ -120,6 +122,10 @@ pub struct Ppo {
     starts: Vec<f32>,
     rng: Rng,
     layout: LossLayout,
+    /// 1 per discrete concept node, 0 per continuous one (the fused loss's layout).
+    discrete_nodes: Vec<f32>,
+    /// The fused CPU pass, made at the first fused update.
+    fused: Option<FusedPass>,
     episode_returns: Vec<f64>,
     episode_lengths: Vec<u64>,
 }
@@ -154,6 +160,15 @@ impl Ppo {
         let rows = n_envs * teams.defenders;
         let infer_device = device.clone().inner();
         let layout = LossLayout::new(policy.schema(), device);
+        let mut discrete_nodes = vec![0.0f32; policy.n_concepts()];
+        for (offset, len) in policy.loss_layout().0 {
+            discrete_nodes[offset..offset + len].fill(1.0);
+        }
+        if config.update == UpdatePath::Fused && !intervene_policy::device::is_cpu(device) {
+            anyhow::bail!(
+                "update: the fused update runs on the CPU only; on a GPU use `autodiff` (`--update autodiff`)"
+            );
+        }
         Ok(Self {
             state: policy.initial_state(rows, &infer_device),
             starts: vec![1.0; rows],
@@ -170,6 +185,8 @@ impl Ppo {
             infer_device,
             envs,
             layout,
+            discrete_nodes,
+            fused: None,
         })
     }
 
@@ -314,6 +331,40 @@ impl Ppo {
     }
 
     fn update(&mut self, b: &Batch, m: &mut IterationMetrics) {
+        let prepared = self.prepare(b, m);
+        let rows = b.rows;
+        let mut order: Vec<usize> = (0..rows).collect();
+        let mut sums = [0.0f64; 7];
+        let mut count = 0usize;
+        let mut first_ratio = None;
+        for _epoch in 0..self.config.epochs {
+            for i in (1..order.len()).rev() {
+                order.swap(i, self.rng.below(i + 1));
+            }
+            for chunk in order.chunks(self.config.minibatch_seqs) {
+                let mb = self.minibatch(b, &prepared, chunk);
+                let figures = self.step(&mb, &prepared.coefficients, prepared.lr);
+                first_ratio.get_or_insert(figures[7]);
+                for (s, v) in sums.iter_mut().zip(figures) {
+                    *s += v;
+                }
+                count += 1;
+            }
+        }
+        let c = count.max(1) as f64;
+        m.policy_loss = sums[0] / c;
+        m.value_loss = sums[1] / c;
+        m.entropy = sums[2] / c;
+        m.concept_loss = sums[3] / c;
+        m.approx_kl = sums[4] / c;
+        m.old_approx_kl = sums[5] / c;
+        m.clipfrac = sums[6] / c;
+        m.ratio_start = first_ratio.unwrap_or(1.0);
+    }
+
+    /// GAE, ValueNorm and the advantage normalisation of a rollout batch, and the scheduled
+    /// coefficients.
+    fn prepare(&mut self, b: &Batch, m: &mut IterationMetrics) -> Prepared {
         let cfg = &self.config;
         let (rows, seq) = (b.rows, b.seq);
         let n = rows * seq;
@@ -359,168 +410,300 @@ impl Ppo {
             TrainConfig::schedule(cfg.entropy_coef, self.global_step, cfg.schedule_steps);
         m.learning_rate = lr;
         m.entropy_coef = ent_coef;
-        let obs_len = b.obs.len() / n;
+        let coefficients = LossCoefficients {
+            clip: cfg.clip as f32,
+            value_clip: cfg.value_clip as f32,
+            huber_delta: cfg.huber_delta as f32,
+            entropy: ent_coef as f32,
+            value: cfg.value_coef as f32,
+            concept: cfg.concept_coef as f32,
+            focal_gamma: cfg.focal_gamma as f32,
+        };
+        Prepared {
+            advantage: adv,
+            targets,
+            coefficients,
+            lr,
+        }
+    }
+
+    /// The sequences `chunk` of the batch, gathered.
+    fn minibatch(&self, b: &Batch, prepared: &Prepared, chunk: &[usize]) -> MinibatchData {
+        let seq = b.seq;
+        let obs_len = b.obs.len() / (b.rows * seq);
         let j = self.policy.n_concepts();
         let hidden = self.policy.config.hidden;
-        let dev = self.device.clone();
-        let mut order: Vec<usize> = (0..rows).collect();
-        let mut sums = [0.0f64; 7];
-        let mut count = 0usize;
-        let mut first_ratio = None;
-        for _epoch in 0..cfg.epochs {
-            for i in (1..order.len()).rev() {
-                order.swap(i, self.rng.below(i + 1));
+        let gather = |src: &[f32], width: usize| -> Vec<f32> {
+            let mut out = Vec::with_capacity(chunk.len() * seq * width);
+            for &r in chunk {
+                out.extend_from_slice(&src[r * seq * width..(r + 1) * seq * width]);
             }
-            for chunk in order.chunks(cfg.minibatch_seqs) {
-                let mb = chunk.len();
-                let gather = |src: &[f32], width: usize| -> Vec<f32> {
-                    let mut out = Vec::with_capacity(mb * seq * width);
-                    for &r in chunk {
-                        out.extend_from_slice(&src[r * seq * width..(r + 1) * seq * width]);
-                    }
-                    out
-                };
-                let gather_state = |src: &[f32]| -> Vec<f32> {
-                    let mut out = Vec::with_capacity(mb * hidden);
-                    for &r in chunk {
-                        out.extend_from_slice(&src[r * hidden..(r + 1) * hidden]);
-                    }
-                    out
-                };
-                let rows_mb = mb * seq;
-                let t1 =
-                    |v: Vec<f32>| Tensor::<2>::from_data(TensorData::new(v, [rows_mb, 1]), &dev);
-                let obs = Tensor::<3>::from_data(
-                    TensorData::new(gather(&b.obs, obs_len), [mb, seq, obs_len]),
-                    &dev,
-                );
-                let starts =
-                    Tensor::<2>::from_data(TensorData::new(gather(&b.starts, 1), [mb, seq]), &dev);
-                let state = LstmState {
-                    hidden: Tensor::from_data(
-                        TensorData::new(gather_state(&b.init_hidden), [mb, hidden]),
-                        &dev,
-                    ),
-                    cell: Tensor::from_data(
-                        TensorData::new(gather_state(&b.init_cell), [mb, hidden]),
-                        &dev,
-                    ),
-                };
-                let mut actions = Vec::with_capacity(rows_mb);
-                for &r in chunk {
-                    actions.extend_from_slice(&b.actions[r * seq..(r + 1) * seq]);
-                }
-                let actions =
-                    Tensor::<2, Int>::from_data(TensorData::new(actions, [rows_mb, 1]), &dev);
-                let old_logp = t1(gather(&b.logp, 1));
-                let advantage = t1(gather(&adv, 1));
-                let target = t1(gather(&targets, 1));
-                let old_value = t1(gather(&b.values, 1));
-                let mask = t1(gather(&b.alive, 1));
-                let mask_sum = mask.clone().sum().add_scalar(1e-8);
-
-                let out = self.policy.forward(obs, starts, state, None);
-                let logp_all = log_softmax(out.logits, 1);
-                let logp = logp_all.clone().gather(1, actions);
-                let log_ratio = logp.sub(old_logp);
-                let ratio = log_ratio.clone().exp();
-                let surr1 = ratio.clone().mul(advantage.clone());
-                let surr2 = ratio
-                    .clone()
-                    .clamp(1.0 - cfg.clip, 1.0 + cfg.clip)
-                    .mul(advantage);
-                let policy_loss = surr1
-                    .min_pair(surr2)
-                    .mul(mask.clone())
-                    .sum()
-                    .div(mask_sum.clone())
-                    .neg();
-                let entropy = logp_all
-                    .clone()
-                    .exp()
-                    .mul(logp_all)
-                    .sum_dim(1)
-                    .neg()
-                    .mul(mask.clone())
-                    .sum()
-                    .div(mask_sum.clone());
-                let value = out.value;
-                let clipped = old_value.clone().add(
-                    value
-                        .clone()
-                        .sub(old_value)
-                        .clamp(-cfg.value_clip, cfg.value_clip),
-                );
-                let value_loss = huber(target.clone().sub(value), cfg.huber_delta)
-                    .max_pair(huber(target.sub(clipped), cfg.huber_delta))
-                    .mean();
-                let concept = match &out.concepts {
-                    Some(pred) => {
-                        let oracle = Tensor::<2>::from_data(
-                            TensorData::new(gather(&b.oracle, j), [rows_mb, j]),
-                            &dev,
-                        );
-                        let valid = Tensor::<2>::from_data(
-                            TensorData::new(gather(&b.valid, j), [rows_mb, j]),
-                            &dev,
-                        );
-                        concept_loss(pred.clone(), oracle, valid, &self.layout, cfg.focal_gamma)
-                    }
-                    None => Tensor::zeros([1], &dev),
-                };
-                let loss = policy_loss
-                    .clone()
-                    .sub(entropy.clone().mul_scalar(ent_coef))
-                    .add(value_loss.clone().mul_scalar(cfg.value_coef))
-                    .add(concept.clone().mul_scalar(cfg.concept_coef));
-                let grads = GradientsParams::from_grads(loss.backward(), &self.policy.net);
-                let grads = clip_global_norm(&self.policy.net, grads, cfg.max_grad_norm);
-                let net = self.policy.net.clone();
-                self.policy.net = self.optim.step(lr, net, grads);
-
-                // Debug figures, off the graph.
-                let lr_ = log_ratio.detach();
-                let r_ = ratio.detach();
-                let mk = mask.clone();
-                let ms = mask_sum.into_scalar::<f32>() as f64;
-                let masked_mean =
-                    |t: Tensor<2>| t.mul(mk.clone()).sum().into_scalar::<f32>() as f64 / ms;
-                let approx_kl = masked_mean(r_.clone().sub_scalar(1.0).sub(lr_.clone()));
-                let old_kl = masked_mean(lr_.neg());
-                let clipfrac = masked_mean(
-                    r_.clone()
-                        .sub_scalar(1.0)
-                        .abs()
-                        .greater_elem(cfg.clip)
-                        .float(),
-                );
-                if first_ratio.is_none() {
-                    first_ratio = Some(masked_mean(r_));
-                }
-                let vals = [
-                    policy_loss.into_scalar::<f32>() as f64,
-                    value_loss.into_scalar::<f32>() as f64,
-                    entropy.into_scalar::<f32>() as f64,
-                    concept.into_scalar::<f32>() as f64,
-                    approx_kl,
-                    old_kl,
-                    clipfrac,
-                ];
-                for (s, v) in sums.iter_mut().zip(vals) {
-                    *s += v;
-                }
-                count += 1;
-            }
+            out
+        };
+        let mut actions = Vec::with_capacity(chunk.len() * seq);
+        for &r in chunk {
+            actions.extend_from_slice(&b.actions[r * seq..(r + 1) * seq]);
         }
-        let c = count.max(1) as f64;
-        m.policy_loss = sums[0] / c;
-        m.value_loss = sums[1] / c;
-        m.entropy = sums[2] / c;
-        m.concept_loss = sums[3] / c;
-        m.approx_kl = sums[4] / c;
-        m.old_approx_kl = sums[5] / c;
-        m.clipfrac = sums[6] / c;
-        m.ratio_start = first_ratio.unwrap_or(1.0);
+        MinibatchData {
+            sequences: chunk.len(),
+            seq,
+            obs_len,
+            obs: gather(&b.obs, obs_len),
+            starts: gather(&b.starts, 1),
+            hidden: gather_rows(&b.init_hidden, chunk, hidden),
+            cell: gather_rows(&b.init_cell, chunk, hidden),
+            actions,
+            old_logp: gather(&b.logp, 1),
+            advantage: gather(&prepared.advantage, 1),
+            target: gather(&prepared.targets, 1),
+            old_value: gather(&b.values, 1),
+            alive: gather(&b.alive, 1),
+            oracle: gather(&b.oracle, j),
+            valid: gather(&b.valid, j),
+        }
+    }
+
+    /// One minibatch update on the configured path: gradients, the global clip, Adam. Returns the
+    /// policy, value, entropy and concept losses, approx_kl, old_approx_kl, clipfrac and the mean
+    /// ratio.
+    fn step(&mut self, mb: &MinibatchData, k: &LossCoefficients, lr: f64) -> [f64; 8] {
+        let (grads, figures) = match self.config.update {
+            UpdatePath::Fused => {
+                let (mut grads, figures) = self.fused_gradients(mb, k);
+                let norm = grads.squared_norm().sqrt();
+                if norm > self.config.max_grad_norm {
+                    grads.scale((self.config.max_grad_norm / (norm + 1e-6)) as f32);
+                }
+                (
+                    grads.gradients(&self.policy.net, &self.infer_device),
+                    figures,
+                )
+            }
+            UpdatePath::Autodiff => {
+                let (grads, figures) = self.autodiff_gradients(mb, k);
+                (
+                    clip_global_norm(&self.policy.net, grads, self.config.max_grad_norm),
+                    figures,
+                )
+            }
+        };
+        let net = self.policy.net.clone();
+        self.policy.net = self.optim.step(lr, net, grads);
+        figures
+    }
+
+    /// Runs a rollout and returns the gradients of its first minibatch's loss (before the clip)
+    /// by both paths, with their figures, without changing the policy's parameters: the check
+    /// that the fused update is the autodiff update (`tests/fused_update.rs`).
+    #[doc(hidden)]
+    pub fn probe_gradients(&mut self) -> [(Params, [f64; 8]); 2] {
+        let mut m = IterationMetrics::default();
+        let b = self.rollout(&mut m);
+        let prepared = self.prepare(&b, &mut m);
+        let chunk: Vec<usize> = (0..self.config.minibatch_seqs.min(b.rows)).collect();
+        let mb = self.minibatch(&b, &prepared, &chunk);
+        let fused = self.fused_gradients(&mb, &prepared.coefficients);
+        let (grads, figures) = self.autodiff_gradients(&mb, &prepared.coefficients);
+        [
+            fused,
+            (Params::from_gradients(&grads, &self.policy.net), figures),
+        ]
+    }
+}
+
+/// A rollout batch's advantages and value targets, and the scheduled coefficients.
+struct Prepared {
+    advantage: Vec<f32>,
+    targets: Vec<f32>,
+    coefficients: LossCoefficients,
+    lr: f64,
+}
+
+/// One minibatch, gathered from the rollout batch: `sequences` rows of `seq` steps.
+struct MinibatchData {
+    sequences: usize,
+    seq: usize,
+    obs_len: usize,
+    obs: Vec<f32>,
+    starts: Vec<f32>,
+    hidden: Vec<f32>,
+    cell: Vec<f32>,
+    actions: Vec<i64>,
+    old_logp: Vec<f32>,
+    advantage: Vec<f32>,
+    target: Vec<f32>,
+    old_value: Vec<f32>,
+    alive: Vec<f32>,
+    oracle: Vec<f32>,
+    valid: Vec<f32>,
+}
+
+/// Rows `chunk` of a `[rows, width]` matrix.
+fn gather_rows(src: &[f32], chunk: &[usize], width: usize) -> Vec<f32> {
+    let mut out = Vec::with_capacity(chunk.len() * width);
+    for &r in chunk {
+        out.extend_from_slice(&src[r * width..(r + 1) * width]);
+    }
+    out
+}
+
+impl Ppo {
+    /// A minibatch's gradients by the fused CPU pass (updating IterNorm's running statistics),
+    /// with the figures of [`Ppo::step`].
+    fn fused_gradients(&mut self, mb: &MinibatchData, k: &LossCoefficients) -> (Params, [f64; 8]) {
+        let pass = match &mut self.fused {
+            Some(pass) => {
+                pass.reload(&self.policy);
+                pass
+            }
+            None => self
+                .fused
+                .insert(FusedPass::new(&self.policy, self.config.update_threads)),
+        };
+        let mut tape = pass.forward(&Minibatch {
+            sequences: mb.sequences,
+            seq_len: mb.seq,
+            obs: &mb.obs,
+            starts: &mb.starts,
+            hidden: &mb.hidden,
+            cell: &mb.cell,
+        });
+        update_running_statistics(&self.policy, &tape.mean, &tape.whitening);
+        let j = self.policy.n_concepts();
+        let loss = ppo_loss(
+            &tape.logits(),
+            &tape.value(),
+            &tape.predicted(j),
+            &LossTargets {
+                actions: &mb.actions,
+                old_logp: &mb.old_logp,
+                advantage: &mb.advantage,
+                target: &mb.target,
+                old_value: &mb.old_value,
+                alive: &mb.alive,
+                oracle: &mb.oracle,
+                valid: &mb.valid,
+                discrete: &self.discrete_nodes,
+            },
+            k,
+        );
+        let grads = pass.backward(&mut tape, &loss.d_logits, &loss.d_value, &loss.d_predicted);
+        let figures = [
+            loss.policy,
+            loss.value,
+            loss.entropy,
+            loss.concept,
+            loss.approx_kl,
+            loss.old_approx_kl,
+            loss.clipfrac,
+            loss.mean_ratio,
+        ];
+        (grads, figures)
+    }
+
+    /// A minibatch's gradients through burn's autodiff graph (any device; updating IterNorm's
+    /// running statistics), with the figures of [`Ppo::step`].
+    fn autodiff_gradients(
+        &mut self,
+        mb: &MinibatchData,
+        k: &LossCoefficients,
+    ) -> (GradientsParams, [f64; 8]) {
+        let dev = self.device.clone();
+        let (seqs, seq, hidden) = (mb.sequences, mb.seq, self.policy.config.hidden);
+        let rows_mb = seqs * seq;
+        let j = self.policy.n_concepts();
+        let t1 =
+            |v: &[f32]| Tensor::<2>::from_data(TensorData::new(v.to_vec(), [rows_mb, 1]), &dev);
+        let obs = Tensor::<3>::from_data(
+            TensorData::new(mb.obs.clone(), [seqs, seq, mb.obs_len]),
+            &dev,
+        );
+        let starts = Tensor::<2>::from_data(TensorData::new(mb.starts.clone(), [seqs, seq]), &dev);
+        let state = LstmState {
+            hidden: Tensor::from_data(TensorData::new(mb.hidden.clone(), [seqs, hidden]), &dev),
+            cell: Tensor::from_data(TensorData::new(mb.cell.clone(), [seqs, hidden]), &dev),
+        };
+        let actions =
+            Tensor::<2, Int>::from_data(TensorData::new(mb.actions.clone(), [rows_mb, 1]), &dev);
+        let old_logp = t1(&mb.old_logp);
+        let advantage = t1(&mb.advantage);
+        let target = t1(&mb.target);
+        let old_value = t1(&mb.old_value);
+        let mask = t1(&mb.alive);
+        let mask_sum = mask.clone().sum().add_scalar(1e-8);
+        let (clip, value_clip, delta) = (k.clip as f64, k.value_clip as f64, k.huber_delta as f64);
+
+        let out = self.policy.forward(obs, starts, state, None);
+        let logp_all = log_softmax(out.logits, 1);
+        let logp = logp_all.clone().gather(1, actions);
+        let log_ratio = logp.sub(old_logp);
+        let ratio = log_ratio.clone().exp();
+        let surr1 = ratio.clone().mul(advantage.clone());
+        let surr2 = ratio.clone().clamp(1.0 - clip, 1.0 + clip).mul(advantage);
+        let policy_loss = surr1
+            .min_pair(surr2)
+            .mul(mask.clone())
+            .sum()
+            .div(mask_sum.clone())
+            .neg();
+        let entropy = logp_all
+            .clone()
+            .exp()
+            .mul(logp_all)
+            .sum_dim(1)
+            .neg()
+            .mul(mask.clone())
+            .sum()
+            .div(mask_sum.clone());
+        let value = out.value;
+        let clipped = old_value
+            .clone()
+            .add(value.clone().sub(old_value).clamp(-value_clip, value_clip));
+        let value_loss = huber(target.clone().sub(value), delta)
+            .max_pair(huber(target.sub(clipped), delta))
+            .mean();
+        let concept = match &out.concepts {
+            Some(pred) => {
+                let oracle =
+                    Tensor::<2>::from_data(TensorData::new(mb.oracle.clone(), [rows_mb, j]), &dev);
+                let valid =
+                    Tensor::<2>::from_data(TensorData::new(mb.valid.clone(), [rows_mb, j]), &dev);
+                concept_loss(
+                    pred.clone(),
+                    oracle,
+                    valid,
+                    &self.layout,
+                    k.focal_gamma as f64,
+                )
+            }
+            None => Tensor::zeros([1], &dev),
+        };
+        let loss = policy_loss
+            .clone()
+            .sub(entropy.clone().mul_scalar(k.entropy as f64))
+            .add(value_loss.clone().mul_scalar(k.value as f64))
+            .add(concept.clone().mul_scalar(k.concept as f64));
+        let grads = GradientsParams::from_grads(loss.backward(), &self.policy.net);
+
+        // Debug figures, off the graph.
+        let lr_ = log_ratio.detach();
+        let r_ = ratio.detach();
+        let ms = mask_sum.into_scalar::<f32>() as f64;
+        let masked_mean = |t: Tensor<2>| t.mul(mask.clone()).sum().into_scalar::<f32>() as f64 / ms;
+        let approx_kl = masked_mean(r_.clone().sub_scalar(1.0).sub(lr_.clone()));
+        let old_kl = masked_mean(lr_.neg());
+        let clipfrac = masked_mean(r_.clone().sub_scalar(1.0).abs().greater_elem(clip).float());
+        let figures = [
+            policy_loss.into_scalar::<f32>() as f64,
+            value_loss.into_scalar::<f32>() as f64,
+            entropy.into_scalar::<f32>() as f64,
+            concept.into_scalar::<f32>() as f64,
+            approx_kl,
+            old_kl,
+            clipfrac,
+            masked_mean(r_),
+        ];
+        (grads, figures)
     }
 }
 

@@ -10,7 +10,7 @@
 //! - `best/`: the policy with the best evaluation win rate, and its `eval.json`;
 //! - `curves.svg`: the learning curves, rewritten at every checkpoint and at the end.
 
-use crate::config::TrainConfig;
+use crate::config::{TrainConfig, UpdatePath};
 use crate::eval::{evaluate, EvalSpec};
 use crate::plot::learning_curves_svg;
 use crate::ppo::{IterationMetrics, Ppo};
@@ -68,6 +68,11 @@ pub enum Start {
     Resume {
         /// Replaces the saved `total_steps` (to extend or shorten the run).
         total_steps: Option<u64>,
+        /// Replaces the saved `update` path for this session (both give the same gradients to
+        /// rounding; a run saved on the CPU continues on a GPU with `autodiff`).
+        update: Option<UpdatePath>,
+        /// Replaces the saved `update_threads` for this session.
+        update_threads: Option<usize>,
     },
 }
 
@@ -86,7 +91,11 @@ pub fn train(
     observer: &mut dyn Observer,
 ) -> Result<RunEnd> {
     let (mut ppo, mut best) = match start {
-        Start::Resume { total_steps } => load_run(dir, total_steps, device)?,
+        Start::Resume {
+            total_steps,
+            update,
+            update_threads,
+        } => load_run(dir, total_steps, update, update_threads, device)?,
         Start::New(config) => {
             if dir.join("latest").exists() {
                 bail!("{} already holds a run; pass --resume to continue it, or choose another folder", dir.display());
@@ -222,13 +231,25 @@ fn latest_dir(dir: &Path) -> Result<PathBuf> {
     )
 }
 
-fn load_run(dir: &Path, total_steps: Option<u64>, device: &Device) -> Result<(Ppo, Option<f64>)> {
+fn load_run(
+    dir: &Path,
+    total_steps: Option<u64>,
+    update: Option<UpdatePath>,
+    update_threads: Option<usize>,
+    device: &Device,
+) -> Result<(Ppo, Option<f64>)> {
     let text = std::fs::read_to_string(dir.join("config.json"))
         .with_context(|| format!("reading {}/config.json", dir.display()))?;
     let mut config: TrainConfig = serde_json::from_str(&text)
         .with_context(|| format!("parsing {}/config.json", dir.display()))?;
     if let Some(t) = total_steps {
         config.total_steps = t;
+    }
+    if let Some(u) = update {
+        config.update = u;
+    }
+    if let Some(t) = update_threads {
+        config.update_threads = t;
     }
     let latest = latest_dir(dir)?;
     let state: RunState =

@@ -137,7 +137,9 @@ fn a_run_resumes_from_its_checkpoint_with_nothing_lost() {
         train(
             &dir,
             Start::Resume {
-                total_steps: Some(1280 * 6)
+                total_steps: Some(1280 * 6),
+                update: None,
+                update_threads: None,
             },
             &dev,
             &stop,
@@ -203,7 +205,11 @@ fn a_stop_request_saves_and_ends_the_run() {
     .unwrap();
     let e = train(
         &empty,
-        Start::Resume { total_steps: None },
+        Start::Resume {
+            total_steps: None,
+            update: None,
+            update_threads: None,
+        },
         &dev,
         &AtomicBool::new(false),
         &mut Quiet(0),
