@@ -10,7 +10,8 @@
 FROM rust:1.95-bookworm AS build
 WORKDIR /src
 COPY . .
-RUN cargo build --release --locked -p intervene-cli
+# CPU only (`--no-default-features` leaves out the wgpu backend and its 27 minutes of build).
+RUN cargo build --release --locked -p intervene-cli --no-default-features
 
 FROM debian:bookworm-slim
 RUN useradd --system --create-home --home-dir /home/intervene intervene

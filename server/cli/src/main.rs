@@ -83,6 +83,9 @@ struct ServeArgs {
     /// Also spawn a Rerun viewer and stream every session to it.
     #[arg(long)]
     rerun_spawn: bool,
+    /// Where the policies run: cpu (or gpu, when built with --features gpu).
+    #[arg(long, default_value = "cpu")]
+    device: String,
 }
 
 #[derive(Args, Debug)]
@@ -378,6 +381,7 @@ fn serve(a: ServeArgs) -> Result<()> {
     if let Some(m) = a.models {
         cfg.models_dir = m;
     }
+    cfg.device = intervene_policy::device::by_name(&a.device).map_err(anyhow::Error::msg)?;
     cfg.max_sessions = a.max_sessions;
     cfg.max_batch_episodes = a.max_batch;
     cfg.max_messages_per_second = a.max_rate;

@@ -3,7 +3,7 @@
 //! gets, the server's time per session step (game step + inference + frame building and JSON
 //! encoding), and the delay from an override to the first frame showing it.
 //!
-//! Run: `cargo bench -p intervene-dashboard --bench load` (`-- --sessions 50,100 --seconds 10`).
+//! Run: `cargo bench --workspace --bench load` (`-- --sessions 50,100 --seconds 10`).
 
 use burn::tensor::Device;
 use intervene_dashboard::client::Client;

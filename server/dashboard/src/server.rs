@@ -61,6 +61,8 @@ pub struct ServerConfig {
     pub web_dir: PathBuf,
     /// Folder of model checkpoints.
     pub models_dir: PathBuf,
+    /// Where the policies run (the CPU by default; `intervene_policy::device::by_name`).
+    pub device: Device,
     /// Most concurrent sessions.
     pub max_sessions: usize,
     /// Largest client message answered normally (bigger ones get `too_large`).
@@ -94,6 +96,7 @@ impl ServerConfig {
             allowed_hosts: Vec::new(),
             web_dir: root.join("web"),
             models_dir: root.join("assets/models"),
+            device: intervene_policy::device::cpu(),
             max_sessions: 256,
             max_message_bytes: 16 * 1024,
             max_messages_per_second: 30.0,
@@ -266,7 +269,7 @@ impl RunningServer {
 /// Loads the models, binds, and serves in the background.
 pub async fn start(config: ServerConfig) -> Result<RunningServer> {
     config.validate()?;
-    let device = intervene_policy::device::cpu();
+    let device = config.device.clone();
     let models = Arc::new(crate::models::load_models(&config.models_dir, &device)?);
     let rerun = config.rerun.as_ref().map(RerunLog::open).transpose()?;
     let listener = tokio::net::TcpListener::bind(config.addr)

@@ -2,7 +2,7 @@
 //! single and batched, for 2v2, 3v3 and 5v5 with uniformly random defender actions (the
 //! measure the original Python FortAttack gives about 800 env steps/s for, 5v5, on this machine).
 //!
-//! Run: `cargo bench -p intervene-sim --bench env_steps` (add `-- --seconds 5` for longer
+//! Run: `cargo bench --workspace --bench env_steps` (add `-- --seconds 5` for longer
 //! runs, `-- --profile sim --teams 5v5` for one row).
 
 use intervene_sim::rng::Rng;

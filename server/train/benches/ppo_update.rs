@@ -1,7 +1,7 @@
 //! Benchmark: training throughput of the concept policy models on the CPU backend.
 //!
 //! Prints, per model (2v2) and per update path (burn's autodiff graph; the fused CPU pass on one
-//! and on two threads): rollout throughput (env steps/s and samples/s, inference in batches of
+//! and on two threads; burn's autodiff on the wgpu device, in a build with the `gpu` feature): rollout throughput (env steps/s and samples/s, inference in batches of
 //! all rows), the time of one PPO update on one minibatch of 32 sequences x 50 steps (forward +
 //! backward + global clip + Adam) with samples/s, and the samples/s of a whole default training
 //! iteration (the rollout plus five epochs of updates).
@@ -11,12 +11,11 @@
 //! for as many updates as it timed itself, and prints both medians and the ratio of the fused
 //! one-thread update to PyTorch. Without torch it says how to get it and carries on.
 //!
-//! Run: `cargo bench -p intervene-train --bench ppo_update` (`-- --iters 3` for more iterations,
-//! `-- --model hard` for one model, `-- --paths fused1,fused2` for some paths only, `-- --no-torch`
+//! Run: `cargo bench --workspace --bench ppo_update` (`-- --iters 3` for more iterations,
+//! `-- --model hard` for one model, `-- --paths fused1,fused2` for some paths (autodiff, fusedN, gpu), `-- --no-torch`
 //! to skip the PyTorch reference, `-- --torch-threads N` to give PyTorch N threads;
 //! `INTERVENE_PYTHON` names another Python).
 
-use burn::tensor::Device;
 use intervene_policy::{ConceptPolicy, ModelConfig, Variant};
 use intervene_sim::{GameConfig, Teams};
 use intervene_train::{Ppo, TrainConfig, UpdatePath};
@@ -46,21 +45,28 @@ fn main() {
         .unwrap_or(1);
     let python = std::env::var("INTERVENE_PYTHON").unwrap_or_else(|_| "python3".into());
     let no_torch = args.iter().any(|a| a == "--no-torch");
-    // Which update paths to time: `--paths autodiff,fused1,fused2` (the default).
-    let paths: Vec<(UpdatePath, usize)> = args
+    // Which update paths to time: `--paths autodiff,fused1,fused2,gpu` (the default; `gpu` is
+    // burn's autodiff on the wgpu device, where the build has it and an adapter answers).
+    let default_paths = if cfg!(feature = "gpu") {
+        "autodiff,fused1,fused2,gpu"
+    } else {
+        "autodiff,fused1,fused2"
+    };
+    let paths: Vec<(UpdatePath, usize, &str)> = args
         .iter()
         .position(|a| a == "--paths")
         .and_then(|i| args.get(i + 1))
-        .map_or("autodiff,fused1,fused2", |s| s.as_str())
+        .map_or(default_paths, |s| s.as_str())
         .split(',')
         .map(|p| match p {
-            "autodiff" => (UpdatePath::Autodiff, 1),
+            "autodiff" => (UpdatePath::Autodiff, 1, "cpu"),
+            "gpu" => (UpdatePath::Autodiff, 1, "gpu"),
             other => {
                 let threads = other
                     .strip_prefix("fused")
                     .and_then(|n| n.parse().ok())
-                    .unwrap_or_else(|| panic!("unknown path `{other}` (autodiff or fusedN)"));
-                (UpdatePath::Fused, threads)
+                    .unwrap_or_else(|| panic!("unknown path `{other}` (autodiff, fusedN or gpu)"));
+                (UpdatePath::Fused, threads, "cpu")
             }
         })
         .collect();
@@ -79,8 +85,14 @@ fn main() {
     );
     for variant in variants {
         let mut fused_one_thread = None;
-        for &(path, threads) in &paths {
-            let device = Device::flex().autodiff();
+        for &(path, threads, device_name) in &paths {
+            let device = match intervene_policy::device::by_name(device_name) {
+                Ok(d) => d.autodiff(),
+                Err(e) => {
+                    println!("{:<6} {device_name:<12} skipped: {e}", variant.name());
+                    continue;
+                }
+            };
             device.seed(0);
             let model = ModelConfig::variant(variant, 7 * teams.total(), teams.attackers);
             let mut cfg = TrainConfig::new(teams, GameConfig::sim(), model.clone());
@@ -106,9 +118,10 @@ fn main() {
             // What `intervene train` gets with its default 5 epochs: one rollout, five passes.
             let epochs = TrainConfig::new(teams, GameConfig::sim(), cfg.model.clone()).epochs;
             let iteration_sps = samples / (rollout_s + epochs as f64 * update_s);
-            let label = match path {
-                UpdatePath::Autodiff => "autodiff".to_string(),
-                UpdatePath::Fused => format!("fused x{threads}"),
+            let label = match (path, device_name) {
+                (UpdatePath::Autodiff, "cpu") => "autodiff".to_string(),
+                (UpdatePath::Autodiff, other) => format!("{other} autodiff"),
+                (UpdatePath::Fused, _) => format!("fused x{threads}"),
             };
             println!(
                 "{:<6} {:<12} {:>12.0} {:>12.0} {:>20.1} {:>15.0} {:>16.0}",

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """PyTorch reference of one PPO minibatch update of the concept policy models.
 
-The yardstick for `cargo bench -p intervene-train --bench ppo_update` (issue 8, "Training at
+The yardstick for `cargo bench --workspace --bench ppo_update` (issue 8, "Training at
 PyTorch's speed"): the same network, the same minibatch shape and the same update, written the
 plain PyTorch way, timed on the CPU with one thread by default. Needs torch and the standard
 library only. The Rust bench runs it by itself when `python3 -c "import torch"` works; by hand:

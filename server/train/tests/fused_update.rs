@@ -132,3 +132,56 @@ fn the_fused_update_is_refused_off_the_cpu_and_threads_are_bounded() {
         .unwrap_err()
         .contains("fused or autodiff"));
 }
+
+/// On the GPU (built with `--features gpu`; CI uses Mesa's software Vulkan): a training run's
+/// rollout and autodiff update run there, and the GPU's gradients of a real minibatch equal the
+/// fused CPU pass's.
+#[cfg(feature = "gpu")]
+#[test]
+fn the_gpu_update_matches_the_fused_cpu_update() {
+    let _turn = serial();
+    let gpu = intervene_policy::device::by_name("gpu")
+        .expect("a wgpu adapter (CI installs mesa-vulkan-drivers)")
+        .autodiff();
+    let mut cfg = config(Variant::Hard, 1);
+    cfg.update = UpdatePath::Fused;
+    gpu.seed(9);
+    let policy = ConceptPolicy::init(cfg.model.clone(), &gpu);
+    let e = Ppo::new(cfg.clone(), policy.clone(), &gpu, None)
+        .err()
+        .unwrap();
+    assert!(e.to_string().contains("CPU only"), "{e}");
+    cfg.update = UpdatePath::Autodiff;
+    let mut p = Ppo::new(cfg, policy, &gpu, None).unwrap();
+    let m = p.iterate();
+    assert!(m.policy_loss.is_finite() && m.value_loss.is_finite() && m.concept_loss.is_finite());
+    let [(fused, f), (on_gpu, g)] = p.probe_gradients();
+    for (x, y) in f.iter().zip(g) {
+        assert!(
+            (x - y).abs() <= 1e-3 * (1.0 + y.abs()),
+            "figures: fused {f:?}, gpu {g:?}"
+        );
+    }
+    let largest = on_gpu
+        .slices()
+        .iter()
+        .flat_map(|v| v.iter())
+        .fold(0.0f32, |m, x| m.max(x.abs()));
+    for ((name, ours), theirs) in Params::NAMES
+        .iter()
+        .zip(fused.slices())
+        .zip(on_gpu.slices())
+    {
+        let scale = theirs.iter().fold(1e-3 * largest, |m, x| m.max(x.abs()));
+        let err = ours
+            .iter()
+            .zip(theirs.iter())
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f32::max)
+            / scale;
+        assert!(
+            err < 1e-2,
+            "gradient of {name}: gpu vs fused cpu, relative error {err}"
+        );
+    }
+}

@@ -161,7 +161,10 @@ pub fn relu_backward(g: &mut [f32], y: &[f32]) {
 #[inline(always)]
 pub fn exp(x: f32) -> f32 {
     let x = x.clamp(-87.336_54, 88.722_83);
-    let n = (x * std::f32::consts::LOG2_E).round();
+    // Round to nearest by the 1.5 * 2^23 trick (|x log2 e| < 2^22 here): `f32::round` is a libm
+    // call that keeps the loop from vectorising.
+    const ROUND: f32 = 12_582_912.0;
+    let n = (x * std::f32::consts::LOG2_E + ROUND) - ROUND;
     let r = x - n * 0.693_359_4 - n * (-2.121_944_4e-4);
     let p = 1.987_569_1e-4;
     let p = p * r + 1.398_199_9e-3;

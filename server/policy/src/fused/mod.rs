@@ -662,22 +662,7 @@ impl FusedPass {
                 let hs = &mut p.hs[at];
                 let state = b * h..(b + 1) * h;
                 let (hid, cel) = (&mut hidden[state.clone()], &mut cell[state]);
-                for x in 0..h {
-                    let iv = mat::sigmoid(i[x]);
-                    let fv = mat::sigmoid(f[x]);
-                    let gv = mat::tanh(g[x]);
-                    let ov = mat::sigmoid(o[x]);
-                    i[x] = iv;
-                    f[x] = fv;
-                    g[x] = gv;
-                    o[x] = ov;
-                    let c = fv * c_prev[x] + iv * gv;
-                    let tc = mat::tanh(c);
-                    tanh_cell[x] = tc;
-                    cel[x] = c;
-                    hid[x] = ov * tc;
-                    hs[x] = ov * tc;
-                }
+                lstm_cell(i, f, g, o, c_prev, tanh_cell, hs, hid, cel);
             }
         }
 
@@ -984,6 +969,48 @@ impl FusedPass {
         mat::relu_backward(&mut d_a1, &p.a1);
         matmul(&mut g.fc1_w, m(&p.obs, n, obs).t(), m(&d_a1, n, h), true);
         mat::add_column_sums(&mut g.fc1_b, &d_a1);
+    }
+}
+
+/// One LSTM step for one row, in place: the gate pre-activations become their activations, and
+/// the new cell state, its tanh and the output are written out. Every slice has the hidden width.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn lstm_cell(
+    i: &mut [f32],
+    f: &mut [f32],
+    g: &mut [f32],
+    o: &mut [f32],
+    c_prev: &[f32],
+    tanh_cell: &mut [f32],
+    hs: &mut [f32],
+    hidden: &mut [f32],
+    cell: &mut [f32],
+) {
+    let h = i.len();
+    // Equal lengths up front let the compiler drop the bounds checks and vectorise the loop.
+    let (f, g, o, c_prev) = (&mut f[..h], &mut g[..h], &mut o[..h], &c_prev[..h]);
+    let (tanh_cell, hs, hidden, cell) = (
+        &mut tanh_cell[..h],
+        &mut hs[..h],
+        &mut hidden[..h],
+        &mut cell[..h],
+    );
+    for x in 0..h {
+        let iv = mat::sigmoid(i[x]);
+        let fv = mat::sigmoid(f[x]);
+        let gv = mat::tanh(g[x]);
+        let ov = mat::sigmoid(o[x]);
+        i[x] = iv;
+        f[x] = fv;
+        g[x] = gv;
+        o[x] = ov;
+        let c = fv * c_prev[x] + iv * gv;
+        let tc = mat::tanh(c);
+        tanh_cell[x] = tc;
+        cell[x] = c;
+        hidden[x] = ov * tc;
+        hs[x] = ov * tc;
     }
 }
 
