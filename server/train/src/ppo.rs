@@ -39,8 +39,12 @@ use std::collections::BTreeMap;
 pub struct IterationMetrics {
     /// Iterations done.
     pub iteration: u64,
-    /// Samples trained on so far.
+    /// Samples trained on so far (environment steps x defenders).
     pub global_step: u64,
+    /// Environment steps so far, as the paper's RLlib counts steps (one step of one game, all its
+    /// defenders together); lines written before the field read 0.
+    #[serde(default)]
+    pub env_steps: u64,
     /// Mean return (per defender) of the episodes that ended this iteration.
     pub episodic_return: Option<f64>,
     /// Defender win rate of the episodes that ended this iteration.
@@ -207,6 +211,7 @@ impl Ppo {
         self.global_step += (batch.rows * batch.seq) as u64;
         metrics.iteration = self.iteration;
         metrics.global_step = self.global_step;
+        metrics.env_steps = self.global_step / self.envs.n_defenders().max(1) as u64;
         metrics.rollout_seconds = (t1 - t0).as_secs_f64();
         metrics.update_seconds = (t2 - t1).as_secs_f64();
         metrics.sps = (batch.rows * batch.seq) as f64 / (t2 - t0).as_secs_f64();
