@@ -339,7 +339,7 @@ impl Ppo {
         let prepared = self.prepare(b, m);
         let rows = b.rows;
         let mut order: Vec<usize> = (0..rows).collect();
-        let mut sums = [0.0f64; 7];
+        let mut sums = MinibatchFigures::default();
         let mut count = 0usize;
         let mut first_ratio = None;
         for _epoch in 0..self.config.epochs {
@@ -349,21 +349,19 @@ impl Ppo {
             for chunk in order.chunks(self.config.minibatch_seqs) {
                 let mb = self.minibatch(b, &prepared, chunk);
                 let figures = self.step(&mb, &prepared.coefficients, prepared.lr);
-                first_ratio.get_or_insert(figures[7]);
-                for (s, v) in sums.iter_mut().zip(figures) {
-                    *s += v;
-                }
+                first_ratio.get_or_insert(figures.mean_ratio);
+                sums.add(&figures);
                 count += 1;
             }
         }
         let c = count.max(1) as f64;
-        m.policy_loss = sums[0] / c;
-        m.value_loss = sums[1] / c;
-        m.entropy = sums[2] / c;
-        m.concept_loss = sums[3] / c;
-        m.approx_kl = sums[4] / c;
-        m.old_approx_kl = sums[5] / c;
-        m.clipfrac = sums[6] / c;
+        m.policy_loss = sums.policy_loss / c;
+        m.value_loss = sums.value_loss / c;
+        m.entropy = sums.entropy / c;
+        m.concept_loss = sums.concept_loss / c;
+        m.approx_kl = sums.approx_kl / c;
+        m.old_approx_kl = sums.old_approx_kl / c;
+        m.clipfrac = sums.clipfrac / c;
         m.ratio_start = first_ratio.unwrap_or(1.0);
     }
 
@@ -468,10 +466,9 @@ impl Ppo {
         }
     }
 
-    /// One minibatch update on the configured path: gradients, the global clip, Adam. Returns the
-    /// policy, value, entropy and concept losses, approx_kl, old_approx_kl, clipfrac and the mean
-    /// ratio.
-    fn step(&mut self, mb: &MinibatchData, k: &LossCoefficients, lr: f64) -> [f64; 8] {
+    /// One minibatch update on the configured path: gradients, the global clip, Adam; returns its
+    /// losses and debug figures.
+    fn step(&mut self, mb: &MinibatchData, k: &LossCoefficients, lr: f64) -> MinibatchFigures {
         let (grads, figures) = match self.config.update {
             UpdatePath::Fused => {
                 let (mut grads, figures) = self.fused_gradients(mb, k);
@@ -501,7 +498,7 @@ impl Ppo {
     /// by both paths, with their figures, without changing the policy's parameters: the check
     /// that the fused update is the autodiff update (`tests/fused_update.rs`).
     #[doc(hidden)]
-    pub fn probe_gradients(&mut self) -> [(Params, [f64; 8]); 2] {
+    pub fn probe_gradients(&mut self) -> [(Params, MinibatchFigures); 2] {
         let mut m = IterationMetrics::default();
         let b = self.rollout(&mut m);
         let prepared = self.prepare(&b, &mut m);
@@ -512,6 +509,56 @@ impl Ppo {
         [
             fused,
             (Params::from_gradients(&grads, &self.policy.net), figures),
+        ]
+    }
+}
+
+/// One minibatch update's losses and debug figures.
+#[doc(hidden)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct MinibatchFigures {
+    /// Clipped surrogate loss.
+    pub policy_loss: f64,
+    /// Value loss.
+    pub value_loss: f64,
+    /// Mean entropy.
+    pub entropy: f64,
+    /// Concept loss.
+    pub concept_loss: f64,
+    /// k3 estimate of KL(old || new).
+    pub approx_kl: f64,
+    /// -log ratio estimate of KL.
+    pub old_approx_kl: f64,
+    /// Fraction of alive samples whose ratio was clipped.
+    pub clipfrac: f64,
+    /// Mean importance ratio over alive samples.
+    pub mean_ratio: f64,
+}
+
+impl MinibatchFigures {
+    /// Adds every figure of `other`.
+    fn add(&mut self, other: &Self) {
+        self.policy_loss += other.policy_loss;
+        self.value_loss += other.value_loss;
+        self.entropy += other.entropy;
+        self.concept_loss += other.concept_loss;
+        self.approx_kl += other.approx_kl;
+        self.old_approx_kl += other.old_approx_kl;
+        self.clipfrac += other.clipfrac;
+        self.mean_ratio += other.mean_ratio;
+    }
+
+    /// The figures in a fixed order, with their names (for tests that compare two updates).
+    pub fn named(&self) -> [(&'static str, f64); 8] {
+        [
+            ("policy loss", self.policy_loss),
+            ("value loss", self.value_loss),
+            ("entropy", self.entropy),
+            ("concept loss", self.concept_loss),
+            ("approx_kl", self.approx_kl),
+            ("old_approx_kl", self.old_approx_kl),
+            ("clipfrac", self.clipfrac),
+            ("mean ratio", self.mean_ratio),
         ]
     }
 }
@@ -555,7 +602,11 @@ fn gather_rows(src: &[f32], chunk: &[usize], width: usize) -> Vec<f32> {
 impl Ppo {
     /// A minibatch's gradients by the fused CPU pass (updating IterNorm's running statistics),
     /// with the figures of [`Ppo::step`].
-    fn fused_gradients(&mut self, mb: &MinibatchData, k: &LossCoefficients) -> (Params, [f64; 8]) {
+    fn fused_gradients(
+        &mut self,
+        mb: &MinibatchData,
+        k: &LossCoefficients,
+    ) -> (Params, MinibatchFigures) {
         let pass = match &mut self.fused {
             Some(pass) => {
                 pass.reload(&self.policy);
@@ -593,16 +644,16 @@ impl Ppo {
             k,
         );
         let grads = pass.backward(&mut tape, &loss.d_logits, &loss.d_value, &loss.d_predicted);
-        let figures = [
-            loss.policy,
-            loss.value,
-            loss.entropy,
-            loss.concept,
-            loss.approx_kl,
-            loss.old_approx_kl,
-            loss.clipfrac,
-            loss.mean_ratio,
-        ];
+        let figures = MinibatchFigures {
+            policy_loss: loss.policy,
+            value_loss: loss.value,
+            entropy: loss.entropy,
+            concept_loss: loss.concept,
+            approx_kl: loss.approx_kl,
+            old_approx_kl: loss.old_approx_kl,
+            clipfrac: loss.clipfrac,
+            mean_ratio: loss.mean_ratio,
+        };
         (grads, figures)
     }
 
@@ -612,7 +663,7 @@ impl Ppo {
         &mut self,
         mb: &MinibatchData,
         k: &LossCoefficients,
-    ) -> (GradientsParams, [f64; 8]) {
+    ) -> (GradientsParams, MinibatchFigures) {
         let dev = self.device.clone();
         let (seqs, seq, hidden) = (mb.sequences, mb.seq, self.policy.config.hidden);
         let rows_mb = seqs * seq;
@@ -698,16 +749,16 @@ impl Ppo {
         let approx_kl = masked_mean(r_.clone().sub_scalar(1.0).sub(lr_.clone()));
         let old_kl = masked_mean(lr_.neg());
         let clipfrac = masked_mean(r_.clone().sub_scalar(1.0).abs().greater_elem(clip).float());
-        let figures = [
-            policy_loss.into_scalar::<f32>() as f64,
-            value_loss.into_scalar::<f32>() as f64,
-            entropy.into_scalar::<f32>() as f64,
-            concept.into_scalar::<f32>() as f64,
+        let figures = MinibatchFigures {
+            policy_loss: policy_loss.into_scalar::<f32>() as f64,
+            value_loss: value_loss.into_scalar::<f32>() as f64,
+            entropy: entropy.into_scalar::<f32>() as f64,
+            concept_loss: concept.into_scalar::<f32>() as f64,
             approx_kl,
-            old_kl,
+            old_approx_kl: old_kl,
             clipfrac,
-            masked_mean(r_),
-        ];
+            mean_ratio: masked_mean(r_),
+        };
         (grads, figures)
     }
 }

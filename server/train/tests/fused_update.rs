@@ -46,17 +46,7 @@ fn fused_loss_and_gradients_equal_autodiffs_on_a_rollout() {
         // Train a little first, so that the probe sees a policy away from its initialisation.
         p.iterate();
         let [(fused, f), (autodiff, a)] = p.probe_gradients();
-        let names = [
-            "policy loss",
-            "value loss",
-            "entropy",
-            "concept loss",
-            "approx_kl",
-            "old_approx_kl",
-            "clipfrac",
-            "mean ratio",
-        ];
-        for ((name, x), y) in names.iter().zip(f).zip(a) {
+        for ((name, x), (_, y)) in f.named().into_iter().zip(a.named()) {
             assert!(
                 (x - y).abs() <= 1e-4 * (1.0 + y.abs()),
                 "{name} of {}: fused {x}, autodiff {y}",
@@ -156,7 +146,7 @@ fn the_gpu_update_matches_the_fused_cpu_update() {
     let m = p.iterate();
     assert!(m.policy_loss.is_finite() && m.value_loss.is_finite() && m.concept_loss.is_finite());
     let [(fused, f), (on_gpu, g)] = p.probe_gradients();
-    for (x, y) in f.iter().zip(g) {
+    for ((_, x), (_, y)) in f.named().into_iter().zip(g.named()) {
         assert!(
             (x - y).abs() <= 1e-3 * (1.0 + y.abs()),
             "figures: fused {f:?}, gpu {g:?}"
