@@ -7,7 +7,7 @@
 //! - [`gae`], [`valuenorm`]: advantage estimation and return normalisation;
 //! - [`run`]: the training loop with checkpoints, resume, best-by-evaluation and metrics files;
 //! - [`eval`]: win rates, intervened win rates and concept errors over fixed seeds;
-//! - [`plot`]: learning curves as SVG.
+//! - [`plot`]: figures (ticks, grid, legends, bands) as SVG and PNG, and a run's learning curves.
 
 #![warn(missing_docs)]
 

@@ -1,181 +1,340 @@
-//! Learning curves as a standalone SVG: win rate (rollout and evaluation), episodic return,
-//! concept loss and entropy against training steps.
+//! Figures with plotters: panels of line charts with ticks, a grid, axis labels with units, a
+//! legend and bands (a spread over seeds), written as SVG and PNG. A run's learning curves
+//! (`curves.svg` / `curves.png`) and the study's figures are drawn with it.
+//!
+//! PNG goes through plotters' pixel buffer and the `png` encoder; text is drawn with the bundled
+//! DejaVu Sans (`assets/fonts`, its licence beside it), so a figure looks the same everywhere.
 
 use crate::run::MetricsLine;
-use std::fmt::Write;
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use std::path::Path;
 
-const W: f64 = 420.0;
-const H: f64 = 240.0;
-const PAD: f64 = 44.0;
-
-struct Series<'a> {
-    name: &'a str,
-    colour: &'a str,
-    points: Vec<(f64, f64)>,
+/// One line, with an optional band around it.
+#[derive(Clone, Debug, Default)]
+pub struct Series {
+    /// Legend entry.
+    pub name: String,
+    /// `(x, y)` points in order of x.
+    pub points: Vec<(f64, f64)>,
+    /// `(x, low, high)`, drawn as a translucent area; empty for none.
+    pub band: Vec<(f64, f64, f64)>,
 }
 
-/// The SVG text for a run's metrics.
-pub fn learning_curves_svg(lines: &[MetricsLine]) -> String {
-    let x = |l: &MetricsLine| l.metrics.global_step as f64;
+/// One panel.
+#[derive(Clone, Debug, Default)]
+pub struct Chart {
+    /// Title above the panel.
+    pub title: String,
+    /// X axis label, with its unit.
+    pub x_label: String,
+    /// Y axis label, with its unit.
+    pub y_label: String,
+    /// The lines.
+    pub series: Vec<Series>,
+    /// A fixed y range (such as `[0, 1]` for a win rate); `None` fits the data.
+    pub y_range: Option<(f64, f64)>,
+}
+
+/// Pixel size of one panel.
+const PANEL: (u32, u32) = (560, 340);
+
+/// The colours of successive series (matplotlib's tab10).
+const COLOURS: [RGBColor; 6] = [
+    RGBColor(31, 119, 180),
+    RGBColor(214, 39, 40),
+    RGBColor(44, 160, 44),
+    RGBColor(148, 103, 189),
+    RGBColor(255, 127, 14),
+    RGBColor(140, 86, 75),
+];
+
+const FONT: &[u8] = include_bytes!("../../../assets/fonts/DejaVuSans.ttf");
+
+fn register_font() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        for style in [FontStyle::Normal, FontStyle::Bold] {
+            // The bundled font is a valid TrueType file; a failure would only lose text.
+            let _ = plotters::style::register_font("sans-serif", style, FONT);
+        }
+    });
+}
+
+fn size(charts: &[Chart], cols: usize) -> (u32, u32) {
+    let cols = cols.clamp(1, charts.len().max(1));
+    let rows = charts.len().div_ceil(cols).max(1);
+    (PANEL.0 * cols as u32, PANEL.1 * rows as u32)
+}
+
+/// Smallest and largest of `xs`, widened where they are equal or absent.
+fn bounds(xs: impl Iterator<Item = f64>) -> (f64, f64) {
+    let (lo, hi) = xs
+        .filter(|x| x.is_finite())
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| {
+            (a.min(x), b.max(x))
+        });
+    if !lo.is_finite() {
+        (0.0, 1.0)
+    } else if hi - lo < 1e-12 {
+        (lo - 0.5, hi + 0.5)
+    } else {
+        (lo, hi)
+    }
+}
+
+fn draw<DB: DrawingBackend>(
+    root: DrawingArea<DB, Shift>,
+    charts: &[Chart],
+    cols: usize,
+) -> Result<(), String> {
+    let err = |e: DrawingAreaErrorKind<DB::ErrorType>| format!("drawing a figure: {e:?}");
+    root.fill(&WHITE).map_err(err)?;
+    let cols = cols.clamp(1, charts.len().max(1));
+    let rows = charts.len().div_ceil(cols).max(1);
+    let areas = root.split_evenly((rows, cols));
+    for (chart, area) in charts.iter().zip(areas) {
+        let (x0, x1) = bounds(chart.series.iter().flat_map(|s| {
+            s.points
+                .iter()
+                .map(|p| p.0)
+                .chain(s.band.iter().map(|b| b.0))
+        }));
+        let (y0, y1) = chart.y_range.unwrap_or_else(|| {
+            let (lo, hi) = bounds(chart.series.iter().flat_map(|s| {
+                s.points
+                    .iter()
+                    .map(|p| p.1)
+                    .chain(s.band.iter().flat_map(|b| [b.1, b.2]))
+            }));
+            let pad = 0.05 * (hi - lo);
+            (lo - pad, hi + pad)
+        });
+        let mut ctx = ChartBuilder::on(&area)
+            .caption(
+                &chart.title,
+                ("sans-serif", 16).into_font().style(FontStyle::Bold),
+            )
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(56)
+            .build_cartesian_2d(x0..x1, y0..y1)
+            .map_err(err)?;
+        ctx.configure_mesh()
+            .x_desc(&chart.x_label)
+            .y_desc(&chart.y_label)
+            .x_labels(6)
+            .y_labels(6)
+            .x_label_formatter(&|v| short(*v))
+            .y_label_formatter(&|v| short(*v))
+            .light_line_style(RGBColor(235, 235, 235))
+            .bold_line_style(RGBColor(205, 205, 205))
+            .label_style(("sans-serif", 12))
+            .draw()
+            .map_err(err)?;
+        for (i, s) in chart.series.iter().enumerate() {
+            let colour = COLOURS[i % COLOURS.len()];
+            if !s.band.is_empty() {
+                let outline: Vec<(f64, f64)> = s
+                    .band
+                    .iter()
+                    .map(|b| (b.0, b.2))
+                    .chain(s.band.iter().rev().map(|b| (b.0, b.1)))
+                    .collect();
+                ctx.draw_series(std::iter::once(Polygon::new(
+                    outline,
+                    colour.mix(0.18).filled(),
+                )))
+                .map_err(err)?;
+            }
+            ctx.draw_series(LineSeries::new(
+                s.points.iter().copied(),
+                colour.stroke_width(2),
+            ))
+            .map_err(err)?
+            .label(&s.name)
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 18, y)], colour.stroke_width(2))
+            });
+        }
+        if chart.series.iter().any(|s| !s.name.is_empty()) {
+            ctx.configure_series_labels()
+                .position(SeriesLabelPosition::LowerRight)
+                .background_style(WHITE.mix(0.85))
+                .border_style(RGBColor(160, 160, 160))
+                .label_font(("sans-serif", 12))
+                .draw()
+                .map_err(err)?;
+        }
+    }
+    root.present().map_err(err)?;
+    Ok(())
+}
+
+/// The panels as an SVG document, `cols` panels per row.
+pub fn render_svg(charts: &[Chart], cols: usize) -> Result<String, String> {
+    register_font();
+    let mut svg = String::new();
+    {
+        let root = SVGBackend::with_string(&mut svg, size(charts, cols)).into_drawing_area();
+        draw(root, charts, cols)?;
+    }
+    Ok(svg)
+}
+
+/// The panels as a PNG file's bytes.
+pub fn render_png(charts: &[Chart], cols: usize) -> Result<Vec<u8>, String> {
+    register_font();
+    let (w, h) = size(charts, cols);
+    let mut pixels = vec![0u8; (w * h * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut pixels, (w, h)).into_drawing_area();
+        draw(root, charts, cols)?;
+    }
+    let mut out = Vec::new();
+    let mut encoder = png::Encoder::new(&mut out, w, h);
+    encoder.set_color(png::ColorType::Rgb);
+    encoder.set_depth(png::BitDepth::Eight);
+    let mut writer = encoder
+        .write_header()
+        .map_err(|e| format!("encoding a PNG: {e}"))?;
+    writer
+        .write_image_data(&pixels)
+        .map_err(|e| format!("encoding a PNG: {e}"))?;
+    writer
+        .finish()
+        .map_err(|e| format!("encoding a PNG: {e}"))?;
+    Ok(out)
+}
+
+/// Writes `<stem>.svg` and `<stem>.png`.
+pub fn write_figure(stem: &Path, charts: &[Chart], cols: usize) -> anyhow::Result<()> {
+    let svg = render_svg(charts, cols).map_err(anyhow::Error::msg)?;
+    let png = render_png(charts, cols).map_err(anyhow::Error::msg)?;
+    let with = |ext: &str| stem.with_extension(ext);
+    std::fs::write(with("svg"), svg)
+        .map_err(|e| anyhow::anyhow!("writing {}: {e}", with("svg").display()))?;
+    std::fs::write(with("png"), png)
+        .map_err(|e| anyhow::anyhow!("writing {}: {e}", with("png").display()))?;
+    Ok(())
+}
+
+/// A run's learning curves: win rate (rollout and evaluation), episodic return, concept loss and
+/// entropy against environment steps (samples for lines written before `env_steps`).
+pub fn learning_curves(lines: &[MetricsLine]) -> Vec<Chart> {
+    let env_steps = lines.iter().any(|l| l.metrics.env_steps > 0);
+    let x = |l: &MetricsLine| {
+        if env_steps {
+            l.metrics.env_steps as f64
+        } else {
+            l.metrics.global_step as f64
+        }
+    };
+    let x_label = if env_steps {
+        "environment steps"
+    } else {
+        "samples (steps x defenders)"
+    };
     let pick = |f: &dyn Fn(&MetricsLine) -> Option<f64>| -> Vec<(f64, f64)> {
         lines
             .iter()
             .filter_map(|l| f(l).filter(|v| v.is_finite()).map(|v| (x(l), v)))
             .collect()
     };
-    let panels = [
-        (
+    let series = |name: &str, points| Series {
+        name: name.into(),
+        points,
+        band: Vec::new(),
+    };
+    let chart = |title: &str, y_label: &str, series, y_range| Chart {
+        title: title.into(),
+        x_label: x_label.into(),
+        y_label: y_label.into(),
+        series,
+        y_range,
+    };
+    vec![
+        chart(
             "win rate",
+            "defender win rate",
             vec![
-                Series {
-                    name: "rollout",
-                    colour: "#1f77b4",
-                    points: pick(&|l| l.metrics.win_rate),
-                },
-                Series {
-                    name: "evaluation",
-                    colour: "#d62728",
-                    points: pick(&|l| l.eval_win_rate),
-                },
+                series("rollout", pick(&|l| l.metrics.win_rate)),
+                series("evaluation", pick(&|l| l.eval_win_rate)),
             ],
+            Some((0.0, 1.0)),
         ),
-        (
+        chart(
             "episodic return",
-            vec![Series {
-                name: "return",
-                colour: "#2ca02c",
-                points: pick(&|l| l.metrics.episodic_return),
-            }],
+            "return per defender",
+            vec![series("return", pick(&|l| l.metrics.episodic_return))],
+            None,
         ),
-        (
+        chart(
             "concept loss",
-            vec![Series {
-                name: "concept",
-                colour: "#9467bd",
-                points: pick(&|l| Some(l.metrics.concept_loss)),
-            }],
+            "focal + squared error",
+            vec![series("concept", pick(&|l| Some(l.metrics.concept_loss)))],
+            None,
         ),
-        (
+        chart(
             "entropy",
-            vec![Series {
-                name: "entropy",
-                colour: "#ff7f0e",
-                points: pick(&|l| Some(l.metrics.entropy)),
-            }],
+            "policy entropy (nats)",
+            vec![series("entropy", pick(&|l| Some(l.metrics.entropy)))],
+            None,
         ),
-    ];
-    let mut svg = String::new();
-    let _ = write!(
-        svg,
-        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{}" height="{}" font-family="sans-serif" font-size="11">"#,
-        2.0 * W,
-        2.0 * H
-    );
-    let _ = write!(svg, r#"<rect width="100%" height="100%" fill="white"/>"#);
-    for (i, (title, series)) in panels.iter().enumerate() {
-        let (ox, oy) = ((i % 2) as f64 * W, (i / 2) as f64 * H);
-        panel(&mut svg, ox, oy, title, series);
-    }
-    svg.push_str("</svg>\n");
-    svg
+    ]
 }
 
-fn panel(svg: &mut String, ox: f64, oy: f64, title: &str, series: &[Series]) {
-    let all: Vec<(f64, f64)> = series
-        .iter()
-        .flat_map(|s| s.points.iter().copied())
-        .collect();
-    let _ = write!(
-        svg,
-        r#"<text x="{}" y="{}" font-size="13" font-weight="bold">{title}</text>"#,
-        ox + PAD,
-        oy + 16.0
-    );
-    let (x0, x1) = bounds(all.iter().map(|p| p.0));
-    let (mut y0, mut y1) = bounds(all.iter().map(|p| p.1));
-    if title == "win rate" {
-        (y0, y1) = (0.0, 1.0);
-    }
-    let (pw, ph) = (W - 1.5 * PAD, H - 2.0 * PAD);
-    let sx = |x: f64| ox + PAD + (x - x0) / (x1 - x0).max(1e-12) * pw;
-    let sy = |y: f64| oy + PAD + ph - (y - y0) / (y1 - y0).max(1e-12) * ph;
-    let _ = write!(
-        svg,
-        r##"<rect x="{}" y="{}" width="{pw}" height="{ph}" fill="none" stroke="#999"/>"##,
-        ox + PAD,
-        oy + PAD
-    );
-    for (v, anchor_y) in [(y0, sy(y0)), (y1, sy(y1))] {
-        let _ = write!(
-            svg,
-            r#"<text x="{}" y="{}" text-anchor="end">{}</text>"#,
-            ox + PAD - 4.0,
-            anchor_y + 4.0,
-            short(v)
-        );
-    }
-    for v in [x0, x1] {
-        let _ = write!(
-            svg,
-            r#"<text x="{}" y="{}" text-anchor="middle">{}</text>"#,
-            sx(v),
-            oy + PAD + ph + 14.0,
-            short(v)
-        );
-    }
-    let _ = write!(
-        svg,
-        r#"<text x="{}" y="{}" text-anchor="middle">steps</text>"#,
-        ox + PAD + pw / 2.0,
-        oy + PAD + ph + 28.0
-    );
-    for (k, s) in series.iter().enumerate() {
-        if s.points.is_empty() {
-            continue;
-        }
-        let pts: Vec<String> = s
-            .points
-            .iter()
-            .map(|&(x, y)| format!("{:.1},{:.1}", sx(x), sy(y)))
-            .collect();
-        let _ = write!(
-            svg,
-            r#"<polyline fill="none" stroke="{}" stroke-width="1.5" points="{}"/>"#,
-            s.colour,
-            pts.join(" ")
-        );
-        let _ = write!(
-            svg,
-            r#"<text x="{}" y="{}" fill="{}">{}</text>"#,
-            ox + W - 110.0,
-            oy + 16.0 + 13.0 * k as f64,
-            s.colour,
-            s.name
-        );
-    }
-}
-
-fn bounds(xs: impl Iterator<Item = f64>) -> (f64, f64) {
-    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
-    for x in xs {
-        lo = lo.min(x);
-        hi = hi.max(x);
-    }
-    if !lo.is_finite() {
-        return (0.0, 1.0);
-    }
-    if hi - lo < 1e-9 {
-        return (lo - 0.5, hi + 0.5);
-    }
-    (lo, hi)
-}
-
+/// Compact tick labels: 1.2M, 350k, 0.85.
 fn short(v: f64) -> String {
-    if v.abs() >= 1e6 {
+    let a = v.abs();
+    if a >= 1e6 {
         format!("{:.1}M", v / 1e6)
-    } else if v.abs() >= 1e3 {
+    } else if a >= 1e4 {
         format!("{:.0}k", v / 1e3)
+    } else if a >= 100.0 {
+        format!("{v:.0}")
+    } else if a >= 1.0 {
+        format!("{v:.1}")
     } else {
         format!("{v:.2}")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_figure_has_ticks_labels_a_legend_and_a_band_in_svg_and_png() {
+        let charts = vec![Chart {
+            title: "win rate".into(),
+            x_label: "environment steps".into(),
+            y_label: "defender win rate".into(),
+            series: vec![Series {
+                name: "hard".into(),
+                points: vec![(0.0, 0.1), (5e5, 0.6), (1e6, 0.8)],
+                band: vec![(0.0, 0.0, 0.2), (5e5, 0.5, 0.7), (1e6, 0.7, 0.9)],
+            }],
+            y_range: Some((0.0, 1.0)),
+        }];
+        let svg = render_svg(&charts, 1).unwrap();
+        for want in [
+            "environment steps",
+            "defender win rate",
+            "hard",
+            "k\n</text>",
+            "\n0.80\n",
+            "polyline",
+            "polygon",
+        ] {
+            assert!(svg.contains(want), "the SVG lacks {want}");
+        }
+        let png = render_png(&charts, 1).unwrap();
+        assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+        assert!(
+            png.len() > 5_000,
+            "a PNG of {} bytes has no content",
+            png.len()
+        );
     }
 }

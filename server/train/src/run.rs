@@ -8,11 +8,11 @@
 //! - `latest/`: policy (`model.json`, `weights.bpk`), `optimizer.bpk`, `state.json` (iteration,
 //!   steps, ValueNorm, best win rate), replaced atomically;
 //! - `best/`: the policy with the best evaluation win rate, and its `eval.json`;
-//! - `curves.svg`: the learning curves, rewritten at every checkpoint and at the end.
+//! - `curves.svg`, `curves.png`: the learning curves, rewritten at every checkpoint and at the end.
 
 use crate::config::{TrainConfig, UpdatePath};
 use crate::eval::{evaluate, EvalSpec};
-use crate::plot::learning_curves_svg;
+use crate::plot::{learning_curves, write_figure};
 use crate::ppo::{IterationMetrics, Ppo};
 use crate::valuenorm::ValueNorm;
 use anyhow::{bail, Context, Result};
@@ -302,6 +302,6 @@ pub fn read_metrics(path: &Path) -> Result<Vec<MetricsLine>> {
 
 fn write_curves(dir: &Path) -> Result<()> {
     let lines = read_metrics(&dir.join("metrics.jsonl"))?;
-    std::fs::write(dir.join("curves.svg"), learning_curves_svg(&lines))?;
+    write_figure(&dir.join("curves"), &learning_curves(&lines), 2)?;
     Ok(())
 }
