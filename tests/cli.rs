@@ -28,7 +28,15 @@ fn scratch(name: &str) -> PathBuf {
 fn every_subcommand_has_help() {
     let top = intervene(&["--help"]);
     assert!(top.status.success());
-    for sub in ["rollout", "calibrate", "config", "train", "eval", "serve"] {
+    for sub in [
+        "rollout",
+        "calibrate",
+        "config",
+        "train",
+        "eval",
+        "serve",
+        "study",
+    ] {
         assert!(stdout(&top).contains(sub), "{sub} listed");
         let o = intervene(&[sub, "--help"]);
         assert!(o.status.success(), "{sub} --help");
@@ -553,4 +561,87 @@ fn serve_refuses_bad_numbers_and_short_tokens_naming_the_flag() {
         stdout(&o),
         stderr(&o)
     );
+}
+
+/// A copy of a shipped model as `runs/<teams>/<variant>/seed-<k>` with its training metrics.
+fn study_run(root: &std::path::Path, variant: &str, seed: u64) {
+    let repo = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let dir = root.join("2v2").join(variant).join(format!("seed-{seed}"));
+    let best = dir.join("best");
+    std::fs::create_dir_all(&best).unwrap();
+    let model = repo.join("assets/models").join(format!("{variant}-2v2"));
+    for entry in std::fs::read_dir(&model).unwrap() {
+        let entry = entry.unwrap();
+        std::fs::copy(entry.path(), best.join(entry.file_name())).unwrap();
+    }
+    std::fs::copy(
+        repo.join(format!("docs/results/metrics-{variant}-2v2.jsonl")),
+        dir.join("metrics.jsonl"),
+    )
+    .unwrap();
+}
+
+#[test]
+fn study_writes_table1_and_figure3_from_runs_over_seeds() {
+    let root = scratch("study-runs");
+    let out = scratch("study-out");
+    let _ = std::fs::remove_dir_all(&root);
+    let _ = std::fs::remove_dir_all(&out);
+    for variant in ["hard", "soft", "base"] {
+        study_run(&root, variant, 1);
+    }
+    // A second hard seed (the same checkpoint) so that the table has a spread to compute.
+    study_run(&root, "hard", 2);
+    let o = intervene(&[
+        "study",
+        "--runs",
+        root.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "-n",
+        "6",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let table = std::fs::read_to_string(out.join("table1.md")).unwrap();
+    for want in [
+        "## 2v2, `sim`",
+        "## 2v2, `real`",
+        "| hard | 2 |",
+        "| soft | 1 |",
+        "| base | 1 |",
+        "hard vs base, seeds pooled (Fisher)",
+        "hard vs soft, seeds pooled (Fisher)",
+        "hard intervened vs plain (McNemar, pooled)",
+        "Holm",
+    ] {
+        assert!(table.contains(want), "table1.md lacks {want}:\n{table}");
+    }
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("table1.json")).unwrap()).unwrap();
+    let tests = json["tests"].as_array().unwrap();
+    assert!(tests.iter().all(|t| {
+        let (p, h) = (
+            t["p_value"].as_f64().unwrap(),
+            t["holm_p_value"].as_f64().unwrap(),
+        );
+        (0.0..=1.0).contains(&p) && h >= p && h <= 1.0
+    }));
+    let fig = std::fs::read_to_string(out.join("fig3.md")).unwrap();
+    assert!(fig.contains("| 2v2 | hard | 2 |") && fig.contains("| 2v2 | base | 1 |"));
+    let svg = std::fs::read_to_string(out.join("fig3-2v2.svg")).unwrap();
+    assert!(svg.contains("environment steps") && svg.contains("hard (2 seeds)"));
+    let png = std::fs::read(out.join("fig3-2v2.png")).unwrap();
+    assert_eq!(&png[..4], b"\x89PNG");
+
+    let empty = scratch("study-empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    let o = intervene(&[
+        "study",
+        "--runs",
+        empty.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("holds no runs"), "{}", stderr(&o));
 }

@@ -5,6 +5,7 @@
 mod episodes;
 mod learn;
 mod record;
+mod study;
 mod sweep;
 
 use anyhow::{Context, Result};
@@ -36,6 +37,27 @@ enum Command {
     Train(TrainArgs),
     /// Evaluate checkpoints: win rate, intervened win rate, concept errors, Fisher's exact test for two.
     Eval(EvalArgs),
+    /// The reproduction study's tables and figures from runs over seeds (Table 1, Figure 3).
+    Study(StudyArgs),
+}
+
+#[derive(Args, Debug)]
+struct StudyArgs {
+    /// Root of the runs: <teams>/<variant>/seed-<k>/ folders, each with a checkpoint (best/) and metrics.jsonl.
+    #[arg(long, default_value = "assets/study")]
+    runs: PathBuf,
+    /// Folder for the tables and figures.
+    #[arg(long, default_value = "docs/results/study")]
+    out: PathBuf,
+    /// Evaluation episodes per seed, profile and arm.
+    #[arg(short = 'n', long, default_value_t = 1000)]
+    episodes: u64,
+    /// Seed of the evaluation episodes (a family training and selection never use).
+    #[arg(long, default_value_t = 2027)]
+    seed: u64,
+    /// Compute device.
+    #[arg(long, default_value = "cpu")]
+    device: String,
 }
 
 #[derive(Args, Debug)]
@@ -278,6 +300,13 @@ fn main() -> Result<()> {
             episodes::calibrate(a.episodes, a.seed, severities.as_deref())
         }
         Command::Serve(a) => serve(a),
+        Command::Study(a) => study::study(study::StudyRequest {
+            runs: a.runs,
+            out: a.out,
+            episodes: a.episodes,
+            seed: a.seed,
+            device: intervene_policy::device::by_name(&a.device).map_err(anyhow::Error::msg)?,
+        }),
         Command::Train(a) => {
             let concepts = a
                 .concepts

@@ -1,0 +1,504 @@
+//! `intervene study`: the reproduction study's tables and figures from trained runs over seeds
+//! (issue "The reproduction study"; paper Section 6, Table 1 and Figure 3).
+//!
+//! Runs are found at `RUNS/<teams>/<variant>/seed-<k>/`, each with a checkpoint (`best/`, else
+//! `latest/`, else the folder itself) and, for the learning curves, `metrics.jsonl`. What it writes
+//! into `OUT/`:
+//! - `table1.md`, `table1.json`: per team size, profile (`sim`, and `real` at severity 1) and
+//!   model, the win rate as mean (std) over seeds, the win rate with the paper's corrective oracle
+//!   on every concept the model has, and the concept errors; Fisher's exact test of hard against
+//!   base and against soft, seed by seed (the k-th seed of each) and pooled over seeds; McNemar's
+//!   exact test of intervened against plain on the same episodes, pooled over seeds; every p-value
+//!   of the table also after Holm's correction across the table;
+//! - `fig3-<teams>.svg` / `.png`: the evaluation win rate during training against environment
+//!   steps, mean over seeds with a band from the lowest to the highest seed, per model;
+//!   `fig3.md`: steps to a win rate of 0.8 (sample efficiency) and the spread of the final win
+//!   rates over seeds (stability).
+//!
+//! Evaluation episodes take their seeds from `--seed` (default 2027), a family training (which
+//! uses the run's seed) and selection (`SELECTION_SEED`) never use.
+
+use anyhow::{bail, Context, Result};
+use burn::tensor::Device;
+use intervene_policy::agent::Sampling;
+use intervene_policy::load_policy;
+use intervene_sim::stats::{fisher_exact, holm, mcnemar_paired};
+use intervene_sim::{Concept, GameConfig, OracleMode, StrategyChoice};
+use intervene_train::plot::{write_figure, Chart, Series};
+use intervene_train::run::read_metrics;
+use intervene_train::{evaluate, EvalSpec};
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::fmt::Write;
+use std::path::{Path, PathBuf};
+
+/// What `intervene study` was asked.
+pub struct StudyRequest {
+    /// Root of the runs.
+    pub runs: PathBuf,
+    /// Output folder.
+    pub out: PathBuf,
+    /// Evaluation episodes per seed, profile and arm.
+    pub episodes: u64,
+    /// Seed of the evaluation episodes.
+    pub seed: u64,
+    /// Compute device.
+    pub device: Device,
+}
+
+/// The models in table order.
+const VARIANTS: [&str; 3] = ["hard", "soft", "base"];
+
+/// One trained run.
+struct Run {
+    teams: String,
+    variant: String,
+    seed: u64,
+    dir: PathBuf,
+}
+
+/// Every `RUNS/<teams>/<variant>/seed-<k>` folder, sorted.
+fn discover(root: &Path) -> Result<Vec<Run>> {
+    let mut runs = Vec::new();
+    let entries = |p: &Path| -> Result<Vec<PathBuf>> {
+        let mut v: Vec<PathBuf> = std::fs::read_dir(p)
+            .with_context(|| format!("reading {}", p.display()))?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.is_dir())
+            .collect();
+        v.sort();
+        Ok(v)
+    };
+    for teams in entries(root)? {
+        let t = teams
+            .file_name()
+            .unwrap_or_default()
+            .to_string_lossy()
+            .to_string();
+        if t.parse::<intervene_sim::Teams>().is_err() {
+            continue;
+        }
+        for variant in entries(&teams)? {
+            let v = variant
+                .file_name()
+                .unwrap_or_default()
+                .to_string_lossy()
+                .to_string();
+            for dir in entries(&variant)? {
+                let name = dir
+                    .file_name()
+                    .unwrap_or_default()
+                    .to_string_lossy()
+                    .to_string();
+                let Some(seed) = name.strip_prefix("seed-").and_then(|s| s.parse().ok()) else {
+                    continue;
+                };
+                runs.push(Run {
+                    teams: t.clone(),
+                    variant: v.clone(),
+                    seed,
+                    dir,
+                });
+            }
+        }
+    }
+    runs.sort_by(|a, b| (&a.teams, &a.variant, a.seed).cmp(&(&b.teams, &b.variant, b.seed)));
+    if runs.is_empty() {
+        bail!(
+            "{} holds no runs (expected <teams>/<variant>/seed-<k>/ folders, such as 2v2/hard/seed-1)",
+            root.display()
+        );
+    }
+    Ok(runs)
+}
+
+/// One seed's evaluation on one profile.
+#[derive(Clone, Debug, Serialize)]
+struct SeedResult {
+    seed: u64,
+    win_rate: f64,
+    intervened_win_rate: Option<f64>,
+    concept_errors: BTreeMap<Concept, f64>,
+    #[serde(skip)]
+    wins: Vec<bool>,
+    #[serde(skip)]
+    intervened_wins: Vec<bool>,
+}
+
+/// A model's row of Table 1.
+#[derive(Clone, Debug, Serialize)]
+struct Row {
+    teams: String,
+    profile: String,
+    variant: String,
+    seeds: Vec<SeedResult>,
+    win_rate_mean: f64,
+    win_rate_std: f64,
+    intervened_mean: Option<f64>,
+    intervened_std: Option<f64>,
+    concept_errors_mean: BTreeMap<Concept, f64>,
+    /// McNemar's exact test of intervened against plain, all seeds' episodes pooled.
+    mcnemar_p: Option<f64>,
+}
+
+/// A test in Table 1.
+#[derive(Clone, Debug, Serialize)]
+struct Comparison {
+    teams: String,
+    profile: String,
+    what: String,
+    p_value: f64,
+    holm_p_value: f64,
+}
+
+fn mean_std(xs: &[f64]) -> (f64, f64) {
+    let n = xs.len().max(1) as f64;
+    let mean = xs.iter().sum::<f64>() / n;
+    let var = if xs.len() > 1 {
+        xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0)
+    } else {
+        0.0
+    };
+    (mean, var.sqrt())
+}
+
+fn fisher_of(a: &[bool], b: &[bool]) -> f64 {
+    let wins = |v: &[bool]| v.iter().filter(|&&w| w).count() as u64;
+    let (wa, wb) = (wins(a), wins(b));
+    fisher_exact(wa, a.len() as u64 - wa, wb, b.len() as u64 - wb)
+}
+
+/// Runs `intervene study`.
+pub fn study(req: StudyRequest) -> Result<()> {
+    let runs = discover(&req.runs)?;
+    std::fs::create_dir_all(&req.out).with_context(|| format!("creating {}", req.out.display()))?;
+    let mut rows: Vec<Row> = Vec::new();
+    for profile in ["sim", "real"] {
+        let game = GameConfig::profile(profile)?;
+        let mut groups: BTreeMap<(String, String), Vec<&Run>> = BTreeMap::new();
+        for r in &runs {
+            groups
+                .entry((r.teams.clone(), r.variant.clone()))
+                .or_default()
+                .push(r);
+        }
+        for ((teams, variant), seeds) in groups {
+            let mut results = Vec::new();
+            for run in seeds {
+                let dir = crate::learn::resolve_checkpoint(&run.dir)?;
+                let policy = load_policy(&dir, &req.device)?;
+                let model = policy.config.clone();
+                let spec = |oracle: Vec<Concept>| EvalSpec {
+                    game: game.clone().with_frame(model.observation_frame),
+                    teams: model.teams(),
+                    strategy: StrategyChoice::Sampled,
+                    episodes: req.episodes,
+                    seed: req.seed,
+                    oracle,
+                    oracle_mode: OracleMode::Corrective,
+                    sampling: Sampling::Sample,
+                };
+                let plain = evaluate(&policy, &spec(Vec::new()), &req.device)?;
+                let intervened = if model.concepts.is_empty() {
+                    None
+                } else {
+                    Some(evaluate(
+                        &policy,
+                        &spec(model.concepts.clone()),
+                        &req.device,
+                    )?)
+                };
+                results.push(SeedResult {
+                    seed: run.seed,
+                    win_rate: plain.win_rate.rate,
+                    intervened_win_rate: intervened.as_ref().map(|r| r.win_rate.rate),
+                    concept_errors: plain.concept_errors.clone(),
+                    wins: plain.wins.clone(),
+                    intervened_wins: intervened.map(|r| r.wins).unwrap_or_default(),
+                });
+            }
+            let (win_rate_mean, win_rate_std) =
+                mean_std(&results.iter().map(|s| s.win_rate).collect::<Vec<_>>());
+            let iv: Vec<f64> = results
+                .iter()
+                .filter_map(|s| s.intervened_win_rate)
+                .collect();
+            let (im, is) = mean_std(&iv);
+            let mut concept_errors_mean = BTreeMap::new();
+            for s in &results {
+                for (c, e) in &s.concept_errors {
+                    *concept_errors_mean.entry(*c).or_insert(0.0) += e / results.len() as f64;
+                }
+            }
+            let pooled = |f: fn(&SeedResult) -> &Vec<bool>| -> Vec<bool> {
+                results.iter().flat_map(|s| f(s).iter().copied()).collect()
+            };
+            let mcnemar_p = (!iv.is_empty())
+                .then(|| mcnemar_paired(&pooled(|s| &s.intervened_wins), &pooled(|s| &s.wins)));
+            rows.push(Row {
+                teams,
+                profile: profile.into(),
+                variant,
+                seeds: results,
+                win_rate_mean,
+                win_rate_std,
+                intervened_mean: (!iv.is_empty()).then_some(im),
+                intervened_std: (!iv.is_empty()).then_some(is),
+                concept_errors_mean,
+                mcnemar_p,
+            });
+        }
+    }
+
+    // The table's tests, then Holm across all of them.
+    let mut tests: Vec<Comparison> = Vec::new();
+    let find = |teams: &str, profile: &str, variant: &str| {
+        rows.iter()
+            .find(|r| r.teams == teams && r.profile == profile && r.variant == variant)
+    };
+    for r in &rows {
+        if let Some(p) = r.mcnemar_p {
+            tests.push(Comparison {
+                teams: r.teams.clone(),
+                profile: r.profile.clone(),
+                what: format!("{} intervened vs plain (McNemar, pooled)", r.variant),
+                p_value: p,
+                holm_p_value: f64::NAN,
+            });
+        }
+        if r.variant != "hard" {
+            continue;
+        }
+        for other in ["base", "soft"] {
+            let Some(o) = find(&r.teams, &r.profile, other) else {
+                continue;
+            };
+            for (a, b) in r.seeds.iter().zip(&o.seeds) {
+                tests.push(Comparison {
+                    teams: r.teams.clone(),
+                    profile: r.profile.clone(),
+                    what: format!("hard seed {} vs {other} seed {} (Fisher)", a.seed, b.seed),
+                    p_value: fisher_of(&a.wins, &b.wins),
+                    holm_p_value: f64::NAN,
+                });
+            }
+            let pool = |row: &Row| -> Vec<bool> {
+                row.seeds
+                    .iter()
+                    .flat_map(|s| s.wins.iter().copied())
+                    .collect()
+            };
+            tests.push(Comparison {
+                teams: r.teams.clone(),
+                profile: r.profile.clone(),
+                what: format!("hard vs {other}, seeds pooled (Fisher)"),
+                p_value: fisher_of(&pool(r), &pool(o)),
+                holm_p_value: f64::NAN,
+            });
+        }
+    }
+    let adjusted = holm(&tests.iter().map(|t| t.p_value).collect::<Vec<_>>());
+    for (t, a) in tests.iter_mut().zip(adjusted) {
+        t.holm_p_value = a;
+    }
+    write_table1(&req, &rows, &tests)?;
+    write_figure3(&req, &runs)?;
+    println!("study: tables and figures in {}", req.out.display());
+    Ok(())
+}
+
+fn write_table1(req: &StudyRequest, rows: &[Row], tests: &[Comparison]) -> Result<()> {
+    let mut md = String::new();
+    let _ = writeln!(
+        md,
+        "# Table 1: win rates over seeds\n\n{} evaluation episodes per seed, profile and arm, episode seeds from {} (never used by training or selection); `real` is `sim` at `reality.severity` 1. The intervened arm is the paper's corrective oracle on every concept the model has. Concept errors: 1 - accuracy for Range, Strategy, Target; mean squared error for Orientation and Position; the mean over seeds.\n",
+        req.episodes, req.seed
+    );
+    let mut teams: Vec<&str> = rows.iter().map(|r| r.teams.as_str()).collect();
+    teams.dedup();
+    for t in teams {
+        for profile in ["sim", "real"] {
+            let _ = writeln!(md, "## {t}, `{profile}`\n");
+            let _ = writeln!(
+                md,
+                "| model | seeds | win rate, mean (std) | intervened, mean (std) | McNemar p (Holm) | Range | Strategy | Target | Orientation | Position |\n|---|---|---|---|---|---|---|---|---|---|"
+            );
+            let mut ordered: Vec<&Row> = rows
+                .iter()
+                .filter(|r| r.teams == t && r.profile == profile)
+                .collect();
+            ordered.sort_by_key(|r| VARIANTS.iter().position(|v| *v == r.variant).unwrap_or(9));
+            for r in ordered {
+                let iv = match (r.intervened_mean, r.intervened_std) {
+                    (Some(m), Some(s)) => format!("{m:.3} ({s:.3})"),
+                    _ => "-".into(),
+                };
+                let mc = r.mcnemar_p.map_or("-".into(), |p| {
+                    let holm = tests
+                        .iter()
+                        .find(|c| {
+                            c.teams == r.teams
+                                && c.profile == r.profile
+                                && c.what.starts_with(&format!("{} intervened", r.variant))
+                        })
+                        .map_or(f64::NAN, |c| c.holm_p_value);
+                    format!("{p:.4} ({holm:.4})")
+                });
+                let err = |c: Concept| {
+                    r.concept_errors_mean
+                        .get(&c)
+                        .map_or("-".into(), |e| format!("{e:.3}"))
+                };
+                let _ = writeln!(
+                    md,
+                    "| {} | {} | {:.3} ({:.3}) | {iv} | {mc} | {} | {} | {} | {} | {} |",
+                    r.variant,
+                    r.seeds.len(),
+                    r.win_rate_mean,
+                    r.win_rate_std,
+                    err(Concept::Range),
+                    err(Concept::Strategy),
+                    err(Concept::Target),
+                    err(Concept::Orientation),
+                    err(Concept::Position),
+                );
+            }
+            let _ = writeln!(md, "\n| test | p | Holm-adjusted p |\n|---|---|---|");
+            for c in tests
+                .iter()
+                .filter(|c| c.teams == t && c.profile == profile)
+            {
+                let _ = writeln!(
+                    md,
+                    "| {} | {:.4} | {:.4} |",
+                    c.what, c.p_value, c.holm_p_value
+                );
+            }
+            md.push('\n');
+        }
+    }
+    let _ = writeln!(
+        md,
+        "Holm's correction runs over all {} tests of this table together.",
+        tests.len()
+    );
+    std::fs::write(req.out.join("table1.md"), md)?;
+    std::fs::write(
+        req.out.join("table1.json"),
+        serde_json::to_string_pretty(&serde_json::json!({
+            "episodes": req.episodes,
+            "seed": req.seed,
+            "rows": rows,
+            "tests": tests,
+        }))?,
+    )?;
+    Ok(())
+}
+
+/// Learning curves over seeds, steps to 0.8 and the spread of final win rates.
+fn write_figure3(req: &StudyRequest, runs: &[Run]) -> Result<()> {
+    let mut md = String::from(
+        "# Figure 3: learning over seeds\n\nThe evaluation win rate during training (each run's own evaluations, 100 episodes each by default), against environment steps. Steps to 0.8: the first evaluation at which the mean over seeds reaches 0.8, and per seed (mean (std) over the seeds that reach it). Final: the last evaluation's win rate, mean (std, min, max) over seeds.\n\n| teams | model | seeds | steps to 0.8 (mean curve) | steps to 0.8 per seed, mean (std) [reached] | final win rate, mean (std) [min, max] |\n|---|---|---|---|---|---|\n",
+    );
+    let mut by_teams: BTreeMap<&str, BTreeMap<&str, Vec<&Run>>> = BTreeMap::new();
+    for r in runs {
+        by_teams
+            .entry(&r.teams)
+            .or_default()
+            .entry(&r.variant)
+            .or_default()
+            .push(r);
+    }
+    for (teams, variants) in by_teams {
+        let mut series = Vec::new();
+        let mut ordered: Vec<(&str, Vec<&Run>)> = variants.into_iter().collect();
+        ordered.sort_by_key(|(v, _)| VARIANTS.iter().position(|x| x == v).unwrap_or(9));
+        for (variant, seeds) in ordered {
+            // Each seed's evaluations as (env steps, win rate), by evaluation index.
+            let mut curves: Vec<Vec<(f64, f64)>> = Vec::new();
+            for run in &seeds {
+                let path = run.dir.join("metrics.jsonl");
+                if !path.exists() {
+                    continue;
+                }
+                let lines = read_metrics(&path)?;
+                let per_defender = teams
+                    .parse::<intervene_sim::Teams>()
+                    .map_or(1, |t| t.defenders) as f64;
+                curves.push(
+                    lines
+                        .iter()
+                        .filter_map(|l| {
+                            let x = if l.metrics.env_steps > 0 {
+                                l.metrics.env_steps as f64
+                            } else {
+                                l.metrics.global_step as f64 / per_defender
+                            };
+                            l.eval_win_rate.map(|w| (x, w))
+                        })
+                        .collect(),
+                );
+            }
+            if curves.is_empty() {
+                continue;
+            }
+            let len = curves.iter().map(Vec::len).min().unwrap_or(0);
+            let mut points = Vec::new();
+            let mut band = Vec::new();
+            for i in 0..len {
+                let x = curves.iter().map(|c| c[i].0).sum::<f64>() / curves.len() as f64;
+                let ys: Vec<f64> = curves.iter().map(|c| c[i].1).collect();
+                let mean = ys.iter().sum::<f64>() / ys.len() as f64;
+                let lo = ys.iter().copied().fold(f64::INFINITY, f64::min);
+                let hi = ys.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+                points.push((x, mean));
+                band.push((x, lo, hi));
+            }
+            let to_08 = points.iter().find(|p| p.1 >= 0.8).map(|p| p.0);
+            let per_seed: Vec<f64> = curves
+                .iter()
+                .filter_map(|c| c.iter().find(|p| p.1 >= 0.8).map(|p| p.0))
+                .collect();
+            let (ps_mean, ps_std) = mean_std(&per_seed);
+            let finals: Vec<f64> = curves
+                .iter()
+                .filter_map(|c| c.last().map(|p| p.1))
+                .collect();
+            let (f_mean, f_std) = mean_std(&finals);
+            let f_min = finals.iter().copied().fold(f64::INFINITY, f64::min);
+            let f_max = finals.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            let steps = |x: f64| format!("{:.0}k", x / 1e3);
+            let _ = writeln!(
+                md,
+                "| {teams} | {variant} | {} | {} | {} [{} of {}] | {f_mean:.3} ({f_std:.3}) [{f_min:.2}, {f_max:.2}] |",
+                curves.len(),
+                to_08.map_or("not reached".into(), steps),
+                if per_seed.is_empty() {
+                    "-".into()
+                } else {
+                    format!("{} ({})", steps(ps_mean), steps(ps_std))
+                },
+                per_seed.len(),
+                curves.len(),
+            );
+            series.push(Series {
+                name: format!("{variant} ({} seeds)", curves.len()),
+                points,
+                band,
+            });
+        }
+        if series.is_empty() {
+            continue;
+        }
+        let chart = Chart {
+            title: format!("{teams}: evaluation win rate during training"),
+            x_label: "environment steps".into(),
+            y_label: "defender win rate (mean, band: min to max over seeds)".into(),
+            series,
+            y_range: Some((0.0, 1.0)),
+        };
+        write_figure(&req.out.join(format!("fig3-{teams}")), &[chart], 1)?;
+    }
+    std::fs::write(req.out.join("fig3.md"), md)?;
+    Ok(())
+}
