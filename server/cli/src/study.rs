@@ -15,6 +15,10 @@
 //!   `fig3.md`: steps to a win rate of 0.8 (sample efficiency) and the spread of the final win
 //!   rates over seeds (stability).
 //!
+//! - `table3-interventions.md`: the paper's intervention ablation (Table 3, right): the hard
+//!   model's win rate with the corrective oracle on a subset of its concepts (none; R, S, T;
+//!   R, T, P, O; P, O; all), mean (std) over seeds, on `sim` and `real`.
+//!
 //! Evaluation episodes take their seeds from `--seed` (default 2027), a family training (which
 //! uses the run's seed) and selection (`SELECTION_SEED`) never use.
 
@@ -303,6 +307,7 @@ pub fn study(req: StudyRequest) -> Result<()> {
     }
     write_table1(&req, &rows, &tests)?;
     write_figure3(&req, &runs)?;
+    write_intervention_ablation(&req, &runs)?;
     println!("study: tables and figures in {}", req.out.display());
     Ok(())
 }
@@ -500,5 +505,72 @@ fn write_figure3(req: &StudyRequest, runs: &[Run]) -> Result<()> {
         write_figure(&req.out.join(format!("fig3-{teams}")), &[chart], 1)?;
     }
     std::fs::write(req.out.join("fig3.md"), md)?;
+    Ok(())
+}
+
+/// The oracle subsets of the paper's intervention ablation, as labels and concepts.
+fn intervention_subsets() -> Vec<(&'static str, Vec<Concept>)> {
+    use Concept::*;
+    vec![
+        ("none", vec![]),
+        ("R, S, T", vec![Range, Strategy, Target]),
+        ("R, T, P, O", vec![Range, Target, Position, Orientation]),
+        ("P, O", vec![Position, Orientation]),
+        ("all", Concept::HARD.to_vec()),
+    ]
+}
+
+/// Table 3's intervention ablation on every hard run.
+fn write_intervention_ablation(req: &StudyRequest, runs: &[Run]) -> Result<()> {
+    let subsets = intervention_subsets();
+    let mut md = format!(
+        "# Table 3 (interventions): the hard model with the corrective oracle on concept subsets\n\nWin rate, mean (std) over seeds; {} episodes per seed and arm, episode seeds from {}.\n\n| teams | profile | seeds | {} |\n|---|---|---|{}\n",
+        req.episodes,
+        req.seed,
+        subsets.iter().map(|s| s.0).collect::<Vec<_>>().join(" | "),
+        "---|".repeat(subsets.len())
+    );
+    let mut by_teams: BTreeMap<&str, Vec<&Run>> = BTreeMap::new();
+    for r in runs.iter().filter(|r| r.variant == "hard") {
+        by_teams.entry(&r.teams).or_default().push(r);
+    }
+    for (teams, seeds) in by_teams {
+        for profile in ["sim", "real"] {
+            let game = GameConfig::profile(profile)?;
+            let mut rates: Vec<Vec<f64>> = vec![Vec::new(); subsets.len()];
+            for run in &seeds {
+                let dir = crate::learn::resolve_checkpoint(&run.dir)?;
+                let policy = load_policy(&dir, &req.device)?;
+                let model = policy.config.clone();
+                for (i, (_, concepts)) in subsets.iter().enumerate() {
+                    let spec = EvalSpec {
+                        game: game.clone().with_frame(model.observation_frame),
+                        teams: model.teams(),
+                        strategy: StrategyChoice::Sampled,
+                        episodes: req.episodes,
+                        seed: req.seed,
+                        oracle: concepts.clone(),
+                        oracle_mode: OracleMode::Corrective,
+                        sampling: Sampling::Sample,
+                    };
+                    rates[i].push(evaluate(&policy, &spec, &req.device)?.win_rate.rate);
+                }
+            }
+            let cells: Vec<String> = rates
+                .iter()
+                .map(|r| {
+                    let (m, s) = mean_std(r);
+                    format!("{m:.3} ({s:.3})")
+                })
+                .collect();
+            let _ = writeln!(
+                md,
+                "| {teams} | `{profile}` | {} | {} |",
+                seeds.len(),
+                cells.join(" | ")
+            );
+        }
+    }
+    std::fs::write(req.out.join("table3-interventions.md"), md)?;
     Ok(())
 }
