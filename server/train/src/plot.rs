@@ -5,7 +5,7 @@
 //! PNG goes through plotters' pixel buffer and the `png` encoder; text is drawn with the bundled
 //! DejaVu Sans (`assets/fonts`, its licence beside it), so a figure looks the same everywhere.
 
-use crate::run::MetricsLine;
+use crate::metrics::MetricsLine;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use std::path::Path;

@@ -32,58 +32,8 @@ use intervene_policy::loss::{concept_loss, ConceptErrors, LossLayout};
 use intervene_policy::{ConceptPolicy, LstmState};
 use intervene_sim::rng::{derive_seed, Rng};
 use intervene_sim::{Action, BatchEnv, Concept, StrategyChoice};
-use std::collections::BTreeMap;
 
-/// One iteration's figures, under CleanRL's names where CleanRL has one.
-#[derive(Clone, Debug, Default, serde::Serialize, serde::Deserialize)]
-pub struct IterationMetrics {
-    /// Iterations done.
-    pub iteration: u64,
-    /// Samples trained on so far (environment steps x defenders).
-    pub global_step: u64,
-    /// Environment steps so far, as the paper's RLlib counts steps (one step of one game, all its
-    /// defenders together); lines written before the field read 0.
-    #[serde(default)]
-    pub env_steps: u64,
-    /// Mean return (per defender) of the episodes that ended this iteration.
-    pub episodic_return: Option<f64>,
-    /// Defender win rate of the episodes that ended this iteration.
-    pub win_rate: Option<f64>,
-    /// Episodes that ended this iteration.
-    pub episodes: u64,
-    /// Mean length of those episodes.
-    pub episodic_length: Option<f64>,
-    /// Mean clipped-surrogate loss.
-    pub policy_loss: f64,
-    /// Mean value loss.
-    pub value_loss: f64,
-    /// Mean policy entropy.
-    pub entropy: f64,
-    /// Mean concept loss.
-    pub concept_loss: f64,
-    /// k3 estimate of KL(old || new).
-    pub approx_kl: f64,
-    /// -log ratio estimate of KL.
-    pub old_approx_kl: f64,
-    /// Fraction of samples whose ratio was clipped.
-    pub clipfrac: f64,
-    /// Explained variance of the value predictions (raw units).
-    pub explained_variance: f64,
-    /// Mean importance ratio of the first minibatch (rollout in inference mode vs loss in training mode).
-    pub ratio_start: f64,
-    /// Learning rate used.
-    pub learning_rate: f64,
-    /// Entropy coefficient used.
-    pub entropy_coef: f64,
-    /// Concept errors of the rollout's predictions (1 - accuracy, or MSE), by concept name.
-    pub concept_errors: BTreeMap<String, f64>,
-    /// Samples per second over the iteration.
-    pub sps: f64,
-    /// Seconds spent in the rollout.
-    pub rollout_seconds: f64,
-    /// Seconds spent in the update.
-    pub update_seconds: f64,
-}
+pub use crate::metrics::IterationMetrics;
 
 /// The rollout batch, row-major: row r = env * n_defenders + defender; entry (r, t) at `r * T + t`.
 struct Batch {

@@ -4,7 +4,7 @@
 //!
 //! Run folder:
 //! - `config.json`: the [`TrainConfig`];
-//! - `metrics.jsonl`: one [`IterationMetrics`] per iteration (plus `eval_win_rate` when evaluated);
+//! - `metrics.jsonl`: one [`crate::metrics::IterationMetrics`] per iteration (plus `eval_win_rate` when evaluated);
 //! - `latest/`: policy (`model.json`, `weights.bpk`), `optimizer.bpk`, `state.json` (iteration,
 //!   steps, ValueNorm, best win rate), replaced atomically;
 //! - `best/`: the policy with the best evaluation win rate, and its `eval.json`;
@@ -12,8 +12,9 @@
 
 use crate::config::{TrainConfig, UpdatePath};
 use crate::eval::{evaluate, EvalSpec};
+pub use crate::metrics::{read_metrics, MetricsLine};
 use crate::plot::{learning_curves, write_figure};
-use crate::ppo::{IterationMetrics, Ppo};
+use crate::ppo::Ppo;
 use crate::valuenorm::ValueNorm;
 use anyhow::{bail, Context, Result};
 use burn::optim::record::OptimizerRecord;
@@ -37,17 +38,6 @@ struct RunState {
     global_step: u64,
     value_norm: ValueNorm,
     best_win_rate: Option<f64>,
-}
-
-/// One line of `metrics.jsonl`.
-#[derive(Clone, Debug, Serialize, Deserialize)]
-pub struct MetricsLine {
-    /// The iteration's figures.
-    #[serde(flatten)]
-    pub metrics: IterationMetrics,
-    /// Evaluation win rate, on the iterations that evaluated.
-    #[serde(default)]
-    pub eval_win_rate: Option<f64>,
 }
 
 /// How a run ended.
@@ -288,16 +278,6 @@ fn truncate_metrics(path: &Path, iteration: u64) -> Result<()> {
     }
     std::fs::write(path, out)?;
     Ok(())
-}
-
-/// Reads `metrics.jsonl` (a torn last line, from a crash, is skipped).
-pub fn read_metrics(path: &Path) -> Result<Vec<MetricsLine>> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    Ok(text
-        .lines()
-        .filter_map(|l| serde_json::from_str(l).ok())
-        .collect())
 }
 
 fn write_curves(dir: &Path) -> Result<()> {

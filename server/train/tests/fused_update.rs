@@ -31,6 +31,23 @@ fn serial() -> std::sync::MutexGuard<'static, ()> {
     SERIAL.lock().unwrap_or_else(|e| e.into_inner())
 }
 
+/// The bottleneck's bias gradient is zero in exact arithmetic (IterNorm's centring cancels it), so
+/// on both paths it is rounding noise: it is checked to vanish rather than compared. True for that
+/// parameter (after the check), false for every other.
+fn vanishes(name: &str, ours: &[f32], theirs: &[f32], largest: f32) -> bool {
+    if name != "bottleneck.bias" {
+        return false;
+    }
+    let biggest = |v: &[f32]| v.iter().fold(0.0f32, |m, x| m.max(x.abs()));
+    assert!(
+        biggest(ours) < 1e-4 * largest && biggest(theirs) < 1e-4 * largest,
+        "the bottleneck bias gradient should vanish: {} and {} against {largest}",
+        biggest(ours),
+        biggest(theirs)
+    );
+    true
+}
+
 fn ppo(cfg: TrainConfig) -> Ppo {
     let device = Device::flex().autodiff();
     device.seed(9);
@@ -64,6 +81,9 @@ fn fused_loss_and_gradients_equal_autodiffs_on_a_rollout() {
             .zip(fused.slices())
             .zip(autodiff.slices())
         {
+            if vanishes(name, ours, theirs, largest) {
+                continue;
+            }
             let scale = theirs.iter().fold(1e-3 * largest, |m, x| m.max(x.abs()));
             let err = ours
                 .iter()
@@ -162,6 +182,9 @@ fn the_gpu_update_matches_the_fused_cpu_update() {
         .zip(fused.slices())
         .zip(on_gpu.slices())
     {
+        if vanishes(name, ours, theirs, largest) {
+            continue;
+        }
         let scale = theirs.iter().fold(1e-3 * largest, |m, x| m.max(x.abs()));
         let err = ours
             .iter()
