@@ -31,21 +31,40 @@ fn serial() -> std::sync::MutexGuard<'static, ()> {
     SERIAL.lock().unwrap_or_else(|e| e.into_inner())
 }
 
-/// The bottleneck's bias gradient is zero in exact arithmetic (IterNorm's centring cancels it), so
-/// on both paths it is rounding noise: it is checked to vanish rather than compared. True for that
-/// parameter (after the check), false for every other.
-fn vanishes(name: &str, ours: &[f32], theirs: &[f32], largest: f32) -> bool {
-    if name != "bottleneck.bias" {
-        return false;
-    }
+/// Every parameter's gradient in `ours` within `tolerance` of `theirs`, relative to the larger of
+/// that parameter's largest gradient and 1e-3 of the largest gradient of all. The bottleneck's
+/// bias gradient is zero in exact arithmetic (IterNorm's centring cancels it), so on both sides it
+/// is rounding noise: it is checked to vanish instead.
+fn assert_gradients_close(ours: &Params, theirs: &Params, tolerance: f32, what: &str) {
     let biggest = |v: &[f32]| v.iter().fold(0.0f32, |m, x| m.max(x.abs()));
-    assert!(
-        biggest(ours) < 1e-4 * largest && biggest(theirs) < 1e-4 * largest,
-        "the bottleneck bias gradient should vanish: {} and {} against {largest}",
-        biggest(ours),
-        biggest(theirs)
-    );
-    true
+    let largest = theirs
+        .slices()
+        .iter()
+        .map(|v| biggest(v))
+        .fold(0.0, f32::max);
+    assert!(largest > 0.0, "{what}: no gradient at all");
+    for ((name, a), b) in Params::NAMES.iter().zip(ours.slices()).zip(theirs.slices()) {
+        if *name == "bottleneck.bias" {
+            assert!(
+                biggest(a) < 1e-4 * largest && biggest(b) < 1e-4 * largest,
+                "{what}: the bottleneck bias gradient should vanish: {} and {} against {largest}",
+                biggest(a),
+                biggest(b)
+            );
+            continue;
+        }
+        let scale = biggest(b).max(1e-3 * largest);
+        let err = a
+            .iter()
+            .zip(b.iter())
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f32::max)
+            / scale;
+        assert!(
+            err < tolerance,
+            "gradient of {name}, {what}: relative error {err}"
+        );
+    }
 }
 
 fn ppo(cfg: TrainConfig) -> Ppo {
@@ -70,33 +89,8 @@ fn fused_loss_and_gradients_equal_autodiffs_on_a_rollout() {
                 variant.name()
             );
         }
-        let largest = autodiff
-            .slices()
-            .iter()
-            .flat_map(|v| v.iter())
-            .fold(0.0f32, |m, x| m.max(x.abs()));
-        assert!(largest > 0.0);
-        for ((name, ours), theirs) in Params::NAMES
-            .iter()
-            .zip(fused.slices())
-            .zip(autodiff.slices())
-        {
-            if vanishes(name, ours, theirs, largest) {
-                continue;
-            }
-            let scale = theirs.iter().fold(1e-3 * largest, |m, x| m.max(x.abs()));
-            let err = ours
-                .iter()
-                .zip(theirs.iter())
-                .map(|(x, y)| (x - y).abs())
-                .fold(0.0, f32::max)
-                / scale;
-            assert!(
-                err < 5e-3,
-                "gradient of {name}, {} with {threads} thread(s): relative error {err}",
-                variant.name()
-            );
-        }
+        let what = format!("{} with {threads} thread(s)", variant.name());
+        assert_gradients_close(&fused, &autodiff, 5e-3, &what);
     }
 }
 
@@ -172,29 +166,5 @@ fn the_gpu_update_matches_the_fused_cpu_update() {
             "figures: fused {f:?}, gpu {g:?}"
         );
     }
-    let largest = on_gpu
-        .slices()
-        .iter()
-        .flat_map(|v| v.iter())
-        .fold(0.0f32, |m, x| m.max(x.abs()));
-    for ((name, ours), theirs) in Params::NAMES
-        .iter()
-        .zip(fused.slices())
-        .zip(on_gpu.slices())
-    {
-        if vanishes(name, ours, theirs, largest) {
-            continue;
-        }
-        let scale = theirs.iter().fold(1e-3 * largest, |m, x| m.max(x.abs()));
-        let err = ours
-            .iter()
-            .zip(theirs.iter())
-            .map(|(x, y)| (x - y).abs())
-            .fold(0.0, f32::max)
-            / scale;
-        assert!(
-            err < 1e-2,
-            "gradient of {name}: gpu vs fused cpu, relative error {err}"
-        );
-    }
+    assert_gradients_close(&fused, &on_gpu, 1e-2, "gpu vs fused cpu");
 }
