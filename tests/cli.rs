@@ -632,6 +632,15 @@ fn study_writes_table1_and_figure3_from_runs_over_seeds() {
     assert!(svg.contains("environment steps") && svg.contains("hard (2 seeds)"));
     let png = std::fs::read(out.join("fig3-2v2.png")).unwrap();
     assert_eq!(&png[..4], b"\x89PNG");
+    let claims = std::fs::read_to_string(out.join("claims.md")).unwrap();
+    for want in [
+        "| hard beats base | 2v2 `sim` |",
+        "| hard beats soft | 2v2 `real` |",
+        "| intervention helps more under the shift | 2v2 |",
+        "Not tested by these runs yet",
+    ] {
+        assert!(claims.contains(want), "claims.md lacks {want}:\n{claims}");
+    }
     let ablation = std::fs::read_to_string(out.join("table3-interventions.md")).unwrap();
     assert!(ablation.contains("| 2v2 | `sim` | 2 |") && ablation.contains("| 2v2 | `real` | 2 |"));
     assert!(ablation.contains("R, T, P, O"), "{ablation}");

@@ -15,6 +15,8 @@
 //!   `fig3.md`: steps to a win rate of 0.8 (sample efficiency) and the spread of the final win
 //!   rates over seeds (stability).
 //!
+//! - `claims.md`: each of the paper's claims that these runs can test, reproduced or not, with
+//!   its figures and its Holm-adjusted p-value, and the claims they cannot test yet;
 //! - `table3-interventions.md`: the paper's intervention ablation (Table 3, right): the hard
 //!   model's win rate with the corrective oracle on a subset of its concepts (none; R, S, T;
 //!   R, T, P, O; P, O; all), mean (std) over seeds, on `sim` and `real`.
@@ -306,6 +308,7 @@ pub fn study(req: StudyRequest) -> Result<()> {
         t.holm_p_value = a;
     }
     write_table1(&req, &rows, &tests)?;
+    write_claims(&req, &rows, &tests)?;
     write_figure3(&req, &runs)?;
     write_intervention_ablation(&req, &runs)?;
     println!("study: tables and figures in {}", req.out.display());
@@ -397,6 +400,111 @@ fn write_table1(req: &StudyRequest, rows: &[Row], tests: &[Comparison]) -> Resul
             "tests": tests,
         }))?,
     )?;
+    Ok(())
+}
+
+/// The paper's claims against Table 1: reproduced, not significant, or not reproduced.
+fn write_claims(req: &StudyRequest, rows: &[Row], tests: &[Comparison]) -> Result<()> {
+    let find = |teams: &str, profile: &str, variant: &str| {
+        rows.iter()
+            .find(|r| r.teams == teams && r.profile == profile && r.variant == variant)
+    };
+    let holm_of = |teams: &str, profile: &str, what: &str| {
+        tests
+            .iter()
+            .find(|c| c.teams == teams && c.profile == profile && c.what == what)
+            .map(|c| c.holm_p_value)
+    };
+    let mut teams: Vec<&str> = rows.iter().map(|r| r.teams.as_str()).collect();
+    teams.sort_by_key(|t| t.parse::<intervene_sim::Teams>().map_or(0, |t| t.total()));
+    teams.dedup();
+    let mut md = format!(
+        "# The paper's claims against these runs\n\nFrom `table1.md` ({} episodes per seed and arm). A comparison is *reproduced* when it goes the paper's way with a Holm-adjusted p below 0.05 (Fisher's exact test, seeds pooled), *not significant* when it goes that way without, and *not reproduced* when it goes the other way.\n\n| claim | setup | figures | verdict |\n|---|---|---|---|\n",
+        req.episodes
+    );
+    for (claim, other) in [("hard beats base", "base"), ("hard beats soft", "soft")] {
+        for t in &teams {
+            for profile in ["sim", "real"] {
+                let (Some(h), Some(o)) = (find(t, profile, "hard"), find(t, profile, other)) else {
+                    continue;
+                };
+                let p = holm_of(
+                    t,
+                    profile,
+                    &format!("hard vs {other}, seeds pooled (Fisher)"),
+                );
+                let verdict = match (h.win_rate_mean > o.win_rate_mean, p) {
+                    (true, Some(p)) if p < 0.05 => "reproduced",
+                    (true, _) => "not significant",
+                    (false, _) => "not reproduced",
+                };
+                let _ = writeln!(
+                    md,
+                    "| {claim} | {t} `{profile}` | hard {:.3} ({} seeds) vs {other} {:.3} ({} seeds), Holm p = {} | {verdict} |",
+                    h.win_rate_mean,
+                    h.seeds.len(),
+                    o.win_rate_mean,
+                    o.seeds.len(),
+                    p.map_or("-".into(), |p| format!("{p:.4}")),
+                );
+            }
+        }
+    }
+    for t in &teams {
+        for profile in ["sim", "real"] {
+            let (Some(h), Some(s)) = (find(t, profile, "hard"), find(t, profile, "soft")) else {
+                continue;
+            };
+            if h.seeds.len() < 2 || s.seeds.len() < 2 {
+                continue;
+            }
+            let verdict = if s.win_rate_std > h.win_rate_std {
+                "reproduced (descriptive)"
+            } else {
+                "not reproduced (descriptive)"
+            };
+            let _ = writeln!(
+                md,
+                "| soft is less stable over seeds | {t} `{profile}` | std of held-out win rates over seeds: soft {:.3}, hard {:.3} | {verdict} |",
+                s.win_rate_std, h.win_rate_std
+            );
+        }
+    }
+    // Intervention gain (intervened - plain, hard) by setup.
+    let gain = |t: &str, profile: &str| {
+        find(t, profile, "hard").and_then(|h| h.intervened_mean.map(|m| m - h.win_rate_mean))
+    };
+    for t in &teams {
+        if let (Some(sim), Some(real)) = (gain(t, "sim"), gain(t, "real")) {
+            let verdict = if real > sim {
+                "reproduced"
+            } else {
+                "not reproduced"
+            };
+            let _ = writeln!(
+                md,
+                "| intervention helps more under the shift | {t} | gain of the oracle (hard): `sim` {sim:+.3}, `real` {real:+.3} | {verdict} |"
+            );
+        }
+    }
+    if let Some(base) = teams.first().and_then(|t| gain(t, "sim").map(|g| (*t, g))) {
+        for t in teams.iter().skip(1) {
+            if let Some(g) = gain(t, "sim") {
+                let verdict = if g > base.1 {
+                    "reproduced"
+                } else {
+                    "not reproduced"
+                };
+                let _ = writeln!(
+                    md,
+                    "| intervention helps more in larger teams | {t} vs {} `sim` | gain of the oracle (hard): {g:+.3} vs {:+.3} | {verdict} |",
+                    base.0, base.1
+                );
+            }
+        }
+    }
+    md.push_str("\nNot tested by these runs yet: dropping Orientation and Position hurts most (needs the concept-ablation runs), forcing Range = 1 raises the tag probability and a shared Target lowers the win rate (Figure 4).\n");
+    std::fs::write(req.out.join("claims.md"), md)?;
     Ok(())
 }
 
