@@ -433,10 +433,11 @@ fn write_claims(req: &StudyRequest, rows: &[Row], tests: &[Comparison]) -> Resul
                     profile,
                     &format!("hard vs {other}, seeds pooled (Fisher)"),
                 );
-                let verdict = match (h.win_rate_mean > o.win_rate_mean, p) {
-                    (true, Some(p)) if p < 0.05 => "reproduced",
-                    (true, _) => "not significant",
-                    (false, _) => "not reproduced",
+                let verdict = match (h.win_rate_mean.total_cmp(&o.win_rate_mean), p) {
+                    (std::cmp::Ordering::Greater, Some(p)) if p < 0.05 => "reproduced",
+                    (std::cmp::Ordering::Greater, _) => "not significant",
+                    (std::cmp::Ordering::Equal, _) => "not reproduced (equal)",
+                    (std::cmp::Ordering::Less, _) => "not reproduced (the other way)",
                 };
                 let _ = writeln!(
                     md,
