@@ -657,3 +657,54 @@ fn study_writes_table1_and_figure3_from_runs_over_seeds() {
     assert!(!o.status.success());
     assert!(stderr(&o).contains("holds no runs"), "{}", stderr(&o));
 }
+
+#[test]
+fn study_train_runs_the_plan_resumably_then_writes_the_tables() {
+    let root = scratch("study-train-runs");
+    let out = scratch("study-train-out");
+    let _ = std::fs::remove_dir_all(&root);
+    let args = |extra: &[&str]| {
+        let mut v = vec![
+            "study",
+            "--train",
+            "--runs",
+            root.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--only",
+            "2v2/hard/seed-1",
+            "--only",
+            "2v2/base/seed-1",
+            "--samples",
+            "2000",
+            "-n",
+            "4",
+        ];
+        v.extend_from_slice(extra);
+        v.into_iter().map(String::from).collect::<Vec<_>>()
+    };
+    let run = |extra: &[&str]| {
+        let a = args(extra);
+        intervene(&a.iter().map(String::as_str).collect::<Vec<_>>())
+    };
+    let o = run(&[]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stdout(&o).contains("2 runs to do"), "{}", stdout(&o));
+    for model in ["hard", "base"] {
+        let dir = root.join("2v2").join(model).join("seed-1");
+        assert!(dir.join("done").exists(), "{model} finished");
+        assert!(dir.join("best/model.json").exists() && dir.join("metrics.jsonl").exists());
+        assert!(root.join("2v2").join(model).join("seed-1.log").exists());
+    }
+    assert!(out.join("table1.md").exists() && out.join("fig3-2v2.svg").exists());
+    // A second call trains nothing: every selected run is done.
+    let o = run(&[]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(
+        stdout(&o).contains("every selected run is done"),
+        "{}",
+        stdout(&o)
+    );
+    let o = run(&["--workers", "0"]);
+    assert!(!o.status.success());
+}

@@ -6,6 +6,7 @@ mod episodes;
 mod learn;
 mod record;
 mod study;
+mod study_train;
 mod sweep;
 
 use anyhow::{Context, Result};
@@ -58,6 +59,21 @@ struct StudyArgs {
     /// Compute device.
     #[arg(long, default_value = "cpu")]
     device: String,
+    /// First train (or resume) every run of the study's plan that is not done, into --runs.
+    #[arg(long)]
+    train: bool,
+    /// With --train: runs at once.
+    #[arg(long, default_value_t = 2)]
+    workers: usize,
+    /// With --train: threads per run.
+    #[arg(long, default_value_t = 1)]
+    threads: usize,
+    /// With --train: train every run for this many samples instead of the plan's (a smoke test).
+    #[arg(long)]
+    samples: Option<u64>,
+    /// With --train: only the runs whose <teams>/<name>/seed-<k> starts with this (repeatable).
+    #[arg(long)]
+    only: Vec<String>,
 }
 
 #[derive(Args, Debug)]
@@ -300,13 +316,32 @@ fn main() -> Result<()> {
             episodes::calibrate(a.episodes, a.seed, severities.as_deref())
         }
         Command::Serve(a) => serve(a),
-        Command::Study(a) => study::study(study::StudyRequest {
-            runs: a.runs,
-            out: a.out,
-            episodes: a.episodes,
-            seed: a.seed,
-            device: intervene_policy::device::by_name(&a.device).map_err(anyhow::Error::msg)?,
-        }),
+        Command::Study(a) => {
+            let device =
+                intervene_policy::device::by_name(&a.device).map_err(anyhow::Error::msg)?;
+            if a.train {
+                let (ran, failed) = study_train::train_all(&study_train::TrainPlan {
+                    runs: a.runs.clone(),
+                    workers: a.workers,
+                    threads: a.threads,
+                    samples: a.samples,
+                    only: a.only,
+                })?;
+                if failed > 0 {
+                    anyhow::bail!(
+                        "{failed} of {ran} training runs failed (their logs are beside their folders in {}); run again to resume",
+                        a.runs.display()
+                    );
+                }
+            }
+            study::study(study::StudyRequest {
+                runs: a.runs,
+                out: a.out,
+                episodes: a.episodes,
+                seed: a.seed,
+                device,
+            })
+        }
         Command::Train(a) => {
             let concepts = a
                 .concepts
