@@ -121,7 +121,7 @@ struct ServeArgs {
     /// Also spawn a Rerun viewer and stream every session to it.
     #[arg(long)]
     rerun_spawn: bool,
-    /// Where the policies run: cpu (or gpu, when built with --features gpu).
+    /// Where the policies run: cpu or gpu (burn's wgpu backend, in the default build).
     #[arg(long, default_value = "cpu")]
     device: String,
 }
@@ -158,7 +158,7 @@ struct TrainArgs {
     /// Seed.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Compute device: cpu (or gpu, when built with --features gpu).
+    /// Compute device: cpu or gpu (burn's wgpu backend, in the default build).
     #[arg(long, default_value = "cpu")]
     device: String,
     /// How the update computes gradients: fused (the hand-written CPU pass; the default on the
