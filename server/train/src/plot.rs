@@ -158,8 +158,21 @@ fn draw<DB: DrawingBackend>(
             });
         }
         if chart.series.iter().any(|s| !s.name.is_empty()) {
+            // The legend goes in the right-hand corner the lines leave free: below them where
+            // they end high, above where they end low.
+            let tail: Vec<f64> = chart
+                .series
+                .iter()
+                .flat_map(|s| s.points.iter().skip(s.points.len() * 7 / 10).map(|p| p.1))
+                .collect();
+            let end = tail.iter().sum::<f64>() / tail.len().max(1) as f64;
+            let position = if end > (y0 + y1) / 2.0 {
+                SeriesLabelPosition::LowerRight
+            } else {
+                SeriesLabelPosition::UpperRight
+            };
             ctx.configure_series_labels()
-                .position(SeriesLabelPosition::LowerRight)
+                .position(position)
                 .background_style(WHITE.mix(0.85))
                 .border_style(RGBColor(160, 160, 160))
                 .label_font(("sans-serif", 12))
