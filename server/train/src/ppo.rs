@@ -20,6 +20,7 @@
 
 use crate::config::{TrainConfig, UpdatePath};
 use crate::gae::gae;
+pub use crate::ppo_loss::MinibatchFigures;
 use crate::ppo_loss::{ppo_loss, LossCoefficients, LossTargets};
 use crate::valuenorm::ValueNorm;
 use burn::module::{Module, ModuleVisitor, Param};
@@ -463,56 +464,6 @@ impl Ppo {
     }
 }
 
-/// One minibatch update's losses and debug figures.
-#[doc(hidden)]
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct MinibatchFigures {
-    /// Clipped surrogate loss.
-    pub policy_loss: f64,
-    /// Value loss.
-    pub value_loss: f64,
-    /// Mean entropy.
-    pub entropy: f64,
-    /// Concept loss.
-    pub concept_loss: f64,
-    /// k3 estimate of KL(old || new).
-    pub approx_kl: f64,
-    /// -log ratio estimate of KL.
-    pub old_approx_kl: f64,
-    /// Fraction of alive samples whose ratio was clipped.
-    pub clipfrac: f64,
-    /// Mean importance ratio over alive samples.
-    pub mean_ratio: f64,
-}
-
-impl MinibatchFigures {
-    /// Adds every figure of `other`.
-    fn add(&mut self, other: &Self) {
-        self.policy_loss += other.policy_loss;
-        self.value_loss += other.value_loss;
-        self.entropy += other.entropy;
-        self.concept_loss += other.concept_loss;
-        self.approx_kl += other.approx_kl;
-        self.old_approx_kl += other.old_approx_kl;
-        self.clipfrac += other.clipfrac;
-        self.mean_ratio += other.mean_ratio;
-    }
-
-    /// The figures in a fixed order, with their names (for tests that compare two updates).
-    pub fn named(&self) -> [(&'static str, f64); 8] {
-        [
-            ("policy loss", self.policy_loss),
-            ("value loss", self.value_loss),
-            ("entropy", self.entropy),
-            ("concept loss", self.concept_loss),
-            ("approx_kl", self.approx_kl),
-            ("old_approx_kl", self.old_approx_kl),
-            ("clipfrac", self.clipfrac),
-            ("mean ratio", self.mean_ratio),
-        ]
-    }
-}
-
 /// A rollout batch's advantages and value targets, and the scheduled coefficients.
 struct Prepared {
     advantage: Vec<f32>,
@@ -594,17 +545,7 @@ impl Ppo {
             k,
         );
         let grads = pass.backward(&mut tape, &loss.d_logits, &loss.d_value, &loss.d_predicted);
-        let figures = MinibatchFigures {
-            policy_loss: loss.policy,
-            value_loss: loss.value,
-            entropy: loss.entropy,
-            concept_loss: loss.concept,
-            approx_kl: loss.approx_kl,
-            old_approx_kl: loss.old_approx_kl,
-            clipfrac: loss.clipfrac,
-            mean_ratio: loss.mean_ratio,
-        };
-        (grads, figures)
+        (grads, loss.figures)
     }
 
     /// A minibatch's gradients through burn's autodiff graph (any device; updating IterNorm's

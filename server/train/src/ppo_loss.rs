@@ -52,25 +52,60 @@ pub struct LossTargets<'a> {
     pub discrete: &'a [f32],
 }
 
-/// The loss's parts, its debug figures and its gradients.
-#[derive(Clone, Debug, Default)]
-pub struct LossOutput {
+/// One minibatch update's losses and debug figures.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct MinibatchFigures {
     /// Clipped surrogate loss.
-    pub policy: f64,
+    pub policy_loss: f64,
     /// Value loss.
-    pub value: f64,
+    pub value_loss: f64,
     /// Mean entropy.
     pub entropy: f64,
     /// Concept loss.
-    pub concept: f64,
+    pub concept_loss: f64,
     /// k3 estimate of KL(old || new).
     pub approx_kl: f64,
     /// -log ratio estimate of KL.
     pub old_approx_kl: f64,
     /// Fraction of alive samples whose ratio was clipped.
     pub clipfrac: f64,
-    /// Mean ratio over alive samples.
+    /// Mean importance ratio over alive samples.
     pub mean_ratio: f64,
+}
+
+impl MinibatchFigures {
+    /// Adds every figure of `other`.
+    pub(crate) fn add(&mut self, other: &Self) {
+        self.policy_loss += other.policy_loss;
+        self.value_loss += other.value_loss;
+        self.entropy += other.entropy;
+        self.concept_loss += other.concept_loss;
+        self.approx_kl += other.approx_kl;
+        self.old_approx_kl += other.old_approx_kl;
+        self.clipfrac += other.clipfrac;
+        self.mean_ratio += other.mean_ratio;
+    }
+
+    /// The figures in a fixed order, with their names (for tests that compare two updates).
+    pub fn named(&self) -> [(&'static str, f64); 8] {
+        [
+            ("policy loss", self.policy_loss),
+            ("value loss", self.value_loss),
+            ("entropy", self.entropy),
+            ("concept loss", self.concept_loss),
+            ("approx_kl", self.approx_kl),
+            ("old_approx_kl", self.old_approx_kl),
+            ("clipfrac", self.clipfrac),
+            ("mean ratio", self.mean_ratio),
+        ]
+    }
+}
+
+/// The loss's parts, its debug figures and its gradients.
+#[derive(Clone, Debug, Default)]
+pub struct LossOutput {
+    /// The loss's parts and debug figures.
+    pub figures: MinibatchFigures,
     /// dL/dlogits, `[rows, 6]`.
     pub d_logits: Vec<f32>,
     /// dL/dvalue, `[rows]`.
@@ -187,13 +222,15 @@ pub fn ppo_loss(
         }
     }
     let n = rows.max(1) as f64;
-    out.policy = policy;
-    out.entropy = entropy;
-    out.value = value_loss / n;
-    out.concept = concept / n;
-    out.approx_kl = kl;
-    out.old_approx_kl = old_kl;
-    out.clipfrac = clipped;
-    out.mean_ratio = ratios;
+    out.figures = MinibatchFigures {
+        policy_loss: policy,
+        value_loss: value_loss / n,
+        entropy,
+        concept_loss: concept / n,
+        approx_kl: kl,
+        old_approx_kl: old_kl,
+        clipfrac: clipped,
+        mean_ratio: ratios,
+    };
     out
 }
