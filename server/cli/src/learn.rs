@@ -103,11 +103,9 @@ impl Observer for Bar {
 
 /// Runs `intervene train`.
 pub fn train(req: TrainRequest) -> Result<()> {
+    // Off the CPU the update defaults to autodiff; `Ppo::new` refuses `--update fused` there.
     let on_cpu = intervene_policy::device::is_cpu(&req.device);
     let update = req.update.or((!on_cpu).then_some(UpdatePath::Autodiff));
-    if update == Some(UpdatePath::Fused) && !on_cpu {
-        bail!("--update fused runs on the CPU only; use --update autodiff with --device gpu");
-    }
     let start = if req.resume {
         intervene_train::Start::Resume {
             total_steps: req.steps,
