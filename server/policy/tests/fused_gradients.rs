@@ -6,7 +6,7 @@ use burn::module::Module;
 use burn::optim::GradientsParams;
 use burn::tensor::{Device, Distribution, Tensor, TensorData};
 use intervene_policy::fused::{update_running_statistics, FusedPass, Minibatch, Params};
-use intervene_policy::{ConceptPolicy, LstmState, ModelConfig, Variant};
+use intervene_policy::{ConceptPolicy, LstmState, ModelConfig, Output, Variant};
 use intervene_sim::rng::Rng;
 
 fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
@@ -70,6 +70,40 @@ fn case(config: &ModelConfig, sequences: usize, seq_len: usize, seed: u64) -> Ca
     }
 }
 
+impl Case {
+    /// burn's forward pass of `policy` (training mode on an autodiff device) on this case.
+    fn burn_forward(&self, policy: &ConceptPolicy, device: &Device) -> Output {
+        let (b, t, h) = (self.sequences, self.seq_len, policy.config.hidden);
+        let t2 = |v: &[f32], shape: [usize; 2]| {
+            Tensor::<2>::from_data(TensorData::new(v.to_vec(), shape), device)
+        };
+        policy.forward(
+            Tensor::<3>::from_data(
+                TensorData::new(self.obs.clone(), [b, t, policy.config.obs_len]),
+                device,
+            ),
+            t2(&self.starts, [b, t]),
+            LstmState {
+                hidden: t2(&self.hidden, [b, h]),
+                cell: t2(&self.cell, [b, h]),
+            },
+            None,
+        )
+    }
+
+    /// The same case as the fused pass's input.
+    fn minibatch(&self) -> Minibatch<'_> {
+        Minibatch {
+            sequences: self.sequences,
+            seq_len: self.seq_len,
+            obs: &self.obs,
+            starts: &self.starts,
+            hidden: &self.hidden,
+            cell: &self.cell,
+        }
+    }
+}
+
 fn check(variant: Variant, parts: usize) {
     let device = Device::flex().autodiff();
     device.seed(7);
@@ -78,24 +112,12 @@ fn check(variant: Variant, parts: usize) {
     let j = policy.n_concepts();
     let c = case(&config, 6, 9, 11);
     let rows = c.sequences * c.seq_len;
-    let h = config.hidden;
 
     // burn: forward in training mode, loss = <dL/dlogits, logits> + <dL/dv, v> + <dL/dc, c>.
     let t2 = |v: &[f32], shape: [usize; 2]| {
         Tensor::<2>::from_data(TensorData::new(v.to_vec(), shape), &device)
     };
-    let out = policy.forward(
-        Tensor::<3>::from_data(
-            TensorData::new(c.obs.clone(), [c.sequences, c.seq_len, config.obs_len]),
-            &device,
-        ),
-        t2(&c.starts, [c.sequences, c.seq_len]),
-        LstmState {
-            hidden: t2(&c.hidden, [c.sequences, h]),
-            cell: t2(&c.cell, [c.sequences, h]),
-        },
-        None,
-    );
+    let out = c.burn_forward(&policy, &device);
     let burn_logits = values(out.logits.clone());
     let burn_value = values(out.value.clone());
     let mut loss = out
@@ -115,15 +137,7 @@ fn check(variant: Variant, parts: usize) {
 
     // fused
     let pass = FusedPass::new(&policy, parts);
-    let mb = Minibatch {
-        sequences: c.sequences,
-        seq_len: c.seq_len,
-        obs: &c.obs,
-        starts: &c.starts,
-        hidden: &c.hidden,
-        cell: &c.cell,
-    };
-    let mut tape = pass.forward(&mb);
+    let mut tape = pass.forward(&c.minibatch());
     let what = format!("{} with {parts} part(s)", variant.name());
     assert!(
         relative(&tape.logits(), &burn_logits) < 1e-4,
@@ -199,31 +213,9 @@ fn fused_running_statistics_follow_the_batch_like_burn() {
         Params::from_net(&fused_policy.net),
         "two policies from one seed"
     );
-    let h = config.hidden;
-    let t2 = |v: &[f32], shape: [usize; 2]| {
-        Tensor::<2>::from_data(TensorData::new(v.to_vec(), shape), &device)
-    };
-    let _ = burn_policy.forward(
-        Tensor::<3>::from_data(
-            TensorData::new(c.obs.clone(), [c.sequences, c.seq_len, config.obs_len]),
-            &device,
-        ),
-        t2(&c.starts, [c.sequences, c.seq_len]),
-        LstmState {
-            hidden: t2(&c.hidden, [c.sequences, h]),
-            cell: t2(&c.cell, [c.sequences, h]),
-        },
-        None,
-    );
+    let _ = c.burn_forward(&burn_policy, &device);
     let pass = FusedPass::new(&fused_policy, 1);
-    let tape = pass.forward(&Minibatch {
-        sequences: c.sequences,
-        seq_len: c.seq_len,
-        obs: &c.obs,
-        starts: &c.starts,
-        hidden: &c.hidden,
-        cell: &c.cell,
-    });
+    let tape = pass.forward(&c.minibatch());
     update_running_statistics(&fused_policy, &tape.mean, &tape.whitening);
     let (a, b) = (burn_policy.valid(), fused_policy.valid());
     let obs = Tensor::<3>::random(
