@@ -66,42 +66,36 @@ struct Run {
 /// Every `RUNS/<teams>/<variant>/seed-<k>` folder, sorted.
 fn discover(root: &Path) -> Result<Vec<Run>> {
     let mut runs = Vec::new();
-    let entries = |p: &Path| -> Result<Vec<PathBuf>> {
-        let mut v: Vec<PathBuf> = std::fs::read_dir(p)
+    // The sub-folders of `p` with their names, sorted.
+    let entries = |p: &Path| -> Result<Vec<(PathBuf, String)>> {
+        let mut v: Vec<(PathBuf, String)> = std::fs::read_dir(p)
             .with_context(|| format!("reading {}", p.display()))?
             .filter_map(|e| e.ok().map(|e| e.path()))
             .filter(|p| p.is_dir())
-            .collect();
-        v.sort();
-        Ok(v)
-    };
-    for teams in entries(root)? {
-        let t = teams
-            .file_name()
-            .unwrap_or_default()
-            .to_string_lossy()
-            .to_string();
-        if t.parse::<intervene_sim::Teams>().is_err() {
-            continue;
-        }
-        for variant in entries(&teams)? {
-            let v = variant
-                .file_name()
-                .unwrap_or_default()
-                .to_string_lossy()
-                .to_string();
-            for dir in entries(&variant)? {
-                let name = dir
+            .map(|p| {
+                let name = p
                     .file_name()
                     .unwrap_or_default()
                     .to_string_lossy()
                     .to_string();
+                (p, name)
+            })
+            .collect();
+        v.sort();
+        Ok(v)
+    };
+    for (teams_dir, teams) in entries(root)? {
+        if teams.parse::<intervene_sim::Teams>().is_err() {
+            continue;
+        }
+        for (variant_dir, variant) in entries(&teams_dir)? {
+            for (dir, name) in entries(&variant_dir)? {
                 let Some(seed) = name.strip_prefix("seed-").and_then(|s| s.parse().ok()) else {
                     continue;
                 };
                 runs.push(Run {
-                    teams: t.clone(),
-                    variant: v.clone(),
+                    teams: teams.clone(),
+                    variant: variant.clone(),
                     seed,
                     dir,
                 });
@@ -157,6 +151,26 @@ struct Comparison {
     holm_p_value: f64,
 }
 
+/// The study's evaluation of `model` on `game`: `req.episodes` episodes from `req.seed`, sampled
+/// attackers and actions, the corrective oracle on `oracle`.
+fn eval_spec(
+    req: &StudyRequest,
+    game: &GameConfig,
+    model: &intervene_policy::ModelConfig,
+    oracle: Vec<Concept>,
+) -> EvalSpec {
+    EvalSpec {
+        game: game.clone().with_frame(model.observation_frame),
+        teams: model.teams(),
+        strategy: StrategyChoice::Sampled,
+        episodes: req.episodes,
+        seed: req.seed,
+        oracle,
+        oracle_mode: OracleMode::Corrective,
+        sampling: Sampling::Sample,
+    }
+}
+
 fn mean_std(xs: &[f64]) -> (f64, f64) {
     let n = xs.len().max(1) as f64;
     let mean = xs.iter().sum::<f64>() / n;
@@ -194,16 +208,7 @@ pub fn study(req: StudyRequest) -> Result<()> {
                 let dir = crate::learn::resolve_checkpoint(&run.dir)?;
                 let policy = load_policy(&dir, &req.device)?;
                 let model = policy.config.clone();
-                let spec = |oracle: Vec<Concept>| EvalSpec {
-                    game: game.clone().with_frame(model.observation_frame),
-                    teams: model.teams(),
-                    strategy: StrategyChoice::Sampled,
-                    episodes: req.episodes,
-                    seed: req.seed,
-                    oracle,
-                    oracle_mode: OracleMode::Corrective,
-                    sampling: Sampling::Sample,
-                };
+                let spec = |oracle: Vec<Concept>| eval_spec(&req, &game, &model, oracle);
                 let plain = evaluate(&policy, &spec(Vec::new()), &req.device)?;
                 let intervened = if model.concepts.is_empty() {
                     None
@@ -310,7 +315,7 @@ pub fn study(req: StudyRequest) -> Result<()> {
     write_table1(&req, &rows, &tests)?;
     write_claims(&req, &rows, &tests)?;
     write_figure3(&req, &runs)?;
-    write_intervention_ablation(&req, &runs)?;
+    write_intervention_ablation(&req, &rows, &runs)?;
     println!("study: tables and figures in {}", req.out.display());
     Ok(())
 }
@@ -617,27 +622,31 @@ fn write_figure3(req: &StudyRequest, runs: &[Run]) -> Result<()> {
     Ok(())
 }
 
-/// The oracle subsets of the paper's intervention ablation, as labels and concepts.
+/// The oracle subsets of the paper's intervention ablation between none and all, as labels and
+/// concepts (none and all are Table 1's plain and intervened arms).
 fn intervention_subsets() -> Vec<(&'static str, Vec<Concept>)> {
     use Concept::*;
     vec![
-        ("none", vec![]),
         ("R, S, T", vec![Range, Strategy, Target]),
         ("R, T, P, O", vec![Range, Target, Position, Orientation]),
         ("P, O", vec![Position, Orientation]),
-        ("all", Concept::HARD.to_vec()),
     ]
 }
 
-/// Table 3's intervention ablation on every hard run.
-fn write_intervention_ablation(req: &StudyRequest, runs: &[Run]) -> Result<()> {
+/// Table 3's intervention ablation on every hard run; the columns none and all are Table 1's
+/// plain and intervened arms of the same runs and episodes, not evaluated again.
+fn write_intervention_ablation(req: &StudyRequest, rows: &[Row], runs: &[Run]) -> Result<()> {
     let subsets = intervention_subsets();
+    let labels: Vec<&str> = std::iter::once("none")
+        .chain(subsets.iter().map(|s| s.0))
+        .chain(std::iter::once("all"))
+        .collect();
     let mut md = format!(
         "# Table 3 (interventions): the hard model with the corrective oracle on concept subsets\n\nWin rate, mean (std) over seeds; {} episodes per seed and arm, episode seeds from {}.\n\n| teams | profile | seeds | {} |\n|---|---|---|{}\n",
         req.episodes,
         req.seed,
-        subsets.iter().map(|s| s.0).collect::<Vec<_>>().join(" | "),
-        "---|".repeat(subsets.len())
+        labels.join(" | "),
+        "---|".repeat(labels.len())
     );
     let mut by_teams: BTreeMap<&str, Vec<&Run>> = BTreeMap::new();
     for r in runs.iter().filter(|r| r.variant == "hard") {
@@ -645,26 +654,29 @@ fn write_intervention_ablation(req: &StudyRequest, runs: &[Run]) -> Result<()> {
     }
     for (teams, seeds) in by_teams {
         for profile in ["sim", "real"] {
+            let Some(row) = rows
+                .iter()
+                .find(|r| r.teams == teams && r.profile == profile && r.variant == "hard")
+            else {
+                continue;
+            };
             let game = GameConfig::profile(profile)?;
-            let mut rates: Vec<Vec<f64>> = vec![Vec::new(); subsets.len()];
+            let mut rates: Vec<Vec<f64>> = vec![row.seeds.iter().map(|s| s.win_rate).collect()];
+            rates.extend(std::iter::repeat_with(Vec::new).take(subsets.len()));
             for run in &seeds {
                 let dir = crate::learn::resolve_checkpoint(&run.dir)?;
                 let policy = load_policy(&dir, &req.device)?;
-                let model = policy.config.clone();
                 for (i, (_, concepts)) in subsets.iter().enumerate() {
-                    let spec = EvalSpec {
-                        game: game.clone().with_frame(model.observation_frame),
-                        teams: model.teams(),
-                        strategy: StrategyChoice::Sampled,
-                        episodes: req.episodes,
-                        seed: req.seed,
-                        oracle: concepts.clone(),
-                        oracle_mode: OracleMode::Corrective,
-                        sampling: Sampling::Sample,
-                    };
-                    rates[i].push(evaluate(&policy, &spec, &req.device)?.win_rate.rate);
+                    let spec = eval_spec(req, &game, &policy.config, concepts.clone());
+                    rates[i + 1].push(evaluate(&policy, &spec, &req.device)?.win_rate.rate);
                 }
             }
+            rates.push(
+                row.seeds
+                    .iter()
+                    .filter_map(|s| s.intervened_win_rate)
+                    .collect(),
+            );
             let cells: Vec<String> = rates
                 .iter()
                 .map(|r| {
