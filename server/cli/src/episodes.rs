@@ -1,6 +1,7 @@
 //! `intervene rollout` and `intervene calibrate`: headless episodes with reference defenders,
 //! summarised as win rates with 95% Wilson intervals, split by attacker strategy.
 
+use intervene_sim::Named;
 use crate::record::StepRecord;
 use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -93,7 +94,7 @@ impl Summary {
             episodes: t.episodes,
             win_rate: Proportion::wilson(t.wins, t.episodes),
             mean_length: t.steps as f64 / t.episodes.max(1) as f64,
-            by_strategy: Strategy::ALL
+            by_strategy: Strategy::all()
                 .iter()
                 .filter(|s| t.by_strategy[s.index()].0 > 0)
                 .map(|s| StrategyRow {
@@ -257,12 +258,12 @@ pub fn calibrate(episodes: u64, seed: u64, severities: Option<&[f32]>) -> Result
             .collect::<Result<_>>()?,
     };
     let teams = [Teams::equal(2), Teams::equal(3), Teams::equal(5)];
-    let bar = progress_bar(episodes * (games.len() * teams.len() * DefenderKind::ALL.len()) as u64);
+    let bar = progress_bar(episodes * (games.len() * teams.len() * DefenderKind::all().len()) as u64);
     let mut rows = Vec::new();
     for (profile, game) in &games {
         for t in teams {
             let mut cells = Vec::new();
-            for policy in DefenderKind::ALL {
+            for &policy in DefenderKind::all() {
                 let spec = RolloutSpec {
                     cfg: game.clone(),
                     teams: t,
@@ -282,7 +283,7 @@ pub fn calibrate(episodes: u64, seed: u64, severities: Option<&[f32]>) -> Result
     }
     bar.finish_and_clear();
     println!("Defender win rate over {episodes} episodes per cell (95% Wilson interval; mean episode length in steps), attackers sampled, seed {seed}.\n");
-    let header: Vec<String> = DefenderKind::ALL
+    let header: Vec<String> = DefenderKind::all()
         .iter()
         .map(|k| k.name().to_string())
         .collect();

@@ -1,5 +1,6 @@
 //! `intervene train` and `intervene eval`: the trainer and the evaluator on the command line.
 
+use intervene_sim::Named;
 use anyhow::{bail, Context, Result};
 use burn::tensor::Device;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -132,7 +133,7 @@ pub fn train(req: TrainRequest) -> Result<()> {
                 bail!("{}: expected a JSON object", path.display())
             };
             for (k, v) in p {
-                doc[k] = v;
+                doc[TrainConfig::canonical_field(&k)] = v;
             }
             cfg = serde_json::from_value(doc)
                 .with_context(|| format!("{}: not a training config", path.display()))?;
@@ -282,6 +283,7 @@ pub fn eval(req: EvalRequest) -> Result<()> {
             seed: req.seed,
             oracle,
             oracle_mode: req.oracle_mode,
+            budget: None,
             sampling: if req.greedy {
                 Sampling::Greedy
             } else {

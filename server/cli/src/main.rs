@@ -6,6 +6,7 @@ mod episodes;
 mod learn;
 mod record;
 mod study;
+mod study_effects;
 mod study_train;
 mod sweep;
 
@@ -237,12 +238,17 @@ struct GameArgs {
     strategy: StrategyChoice,
 }
 
+/// Reads a game config file (the simulator itself does no IO).
+fn load_game_config(path: &std::path::Path) -> Result<GameConfig> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("loading {}: cannot read it", path.display()))?;
+    GameConfig::from_json_str(&text).with_context(|| format!("loading {}", path.display()))
+}
+
 impl GameArgs {
     fn game_config(&self) -> Result<GameConfig> {
         match &self.config {
-            Some(path) => {
-                GameConfig::from_file(path).with_context(|| format!("loading {}", path.display()))
-            }
+            Some(path) => load_game_config(path),
             None => Ok(GameConfig::profile(&self.profile)?),
         }
     }
@@ -421,8 +427,7 @@ fn main() -> Result<()> {
         }
         Command::Config(a) => {
             let cfg = match a.file {
-                Some(path) => GameConfig::from_file(&path)
-                    .with_context(|| format!("loading {}", path.display()))?,
+                Some(path) => load_game_config(&path)?,
                 None => GameConfig::profile(&a.profile)?,
             };
             println!("{}", cfg.to_json_pretty());
@@ -462,6 +467,15 @@ fn serve(a: ServeArgs) -> Result<()> {
         "no UI in {} (pass --web with the folder holding index.html)",
         cfg.web_dir.display()
     );
+    // The server's log (model warnings, errors, and each request at debug level) on stderr;
+    // RUST_LOG sets the level (default: info).
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .init();
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()?;

@@ -1,6 +1,7 @@
 //! The JSON-lines step record written by `intervene rollout --steps`: one object per step
 //! (step 0 is the spawn), everything a script needs to replay or analyse the episode.
 
+use intervene_sim::Named;
 use intervene_sim::{Action, Body, Env, RewardTerms, TagEvent};
 use serde::Serialize;
 

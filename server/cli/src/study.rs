@@ -21,6 +21,18 @@
 //!   model's win rate with the corrective oracle on a subset of its concepts (none; R, S, T;
 //!   R, T, P, O; P, O; all), mean (std) over seeds, on `sim` and `real`.
 //!
+//! - `table3-concepts.md`: the concept ablations (hard models trained on R, S, T; R, T, P, O;
+//!   P, O; runs named `abl-rst`, `abl-rtpo`, `abl-po`) against the full hard model;
+//! - `frame.md`: the observation-frame ablation (`hard-world`, `base-world` against the
+//!   egocentric `hard` and `base`);
+//! - `fig4.md`, `fig4-strategy.svg` / `.png`, `budget.md`, `budget.svg` / `.png`: the behavioural
+//!   effects of interventions and the intervention-budget curves ([`crate::study_effects`]), on
+//!   the best seed of each hard (and soft) model.
+//!
+//! A run still training (a `latest/` checkpoint but no `done` marker) is left out, and said so.
+//! The best seed of a model is the one whose `best/` checkpoint scored highest on the selection
+//! episodes (`best/eval.json`, seed family `SELECTION_SEED`).
+//!
 //! Evaluation episodes take their seeds from `--seed` (default 2027), a family training (which
 //! uses the run's seed) and selection (`SELECTION_SEED`) never use.
 
@@ -52,8 +64,18 @@ pub struct StudyRequest {
     pub device: Device,
 }
 
-/// The models in table order.
+/// The models of Table 1, in table order.
 const VARIANTS: [&str; 3] = ["hard", "soft", "base"];
+
+/// The concept ablations of Table 3: run name, label, concepts.
+const CONCEPT_ABLATIONS: [(&str, &str); 3] = [
+    ("abl-rst", "R, S, T"),
+    ("abl-rtpo", "R, T, P, O"),
+    ("abl-po", "P, O"),
+];
+
+/// The observation-frame ablation: run name and the egocentric run it is compared with.
+const FRAME_ABLATIONS: [(&str, &str); 2] = [("hard-world", "hard"), ("base-world", "base")];
 
 /// One trained run.
 struct Run {
@@ -93,6 +115,10 @@ fn discover(root: &Path) -> Result<Vec<Run>> {
                 let Some(seed) = name.strip_prefix("seed-").and_then(|s| s.parse().ok()) else {
                     continue;
                 };
+                if dir.join("latest").exists() && !dir.join("done").exists() {
+                    println!("study: leaving out {} (still training)", dir.display());
+                    continue;
+                }
                 runs.push(Run {
                     teams: teams.clone(),
                     variant: variant.clone(),
@@ -168,6 +194,7 @@ fn eval_spec(
         oracle,
         oracle_mode: OracleMode::Corrective,
         sampling: Sampling::Sample,
+        budget: None,
     }
 }
 
@@ -196,7 +223,14 @@ pub fn study(req: StudyRequest) -> Result<()> {
     for profile in ["sim", "real"] {
         let game = GameConfig::profile(profile)?;
         let mut groups: BTreeMap<(String, String), Vec<&Run>> = BTreeMap::new();
-        for r in &runs {
+        // Table 1's models and the ablations are evaluated alike; the ablations get their own
+        // tables.
+        let evaluated = |v: &str| {
+            VARIANTS.contains(&v)
+                || CONCEPT_ABLATIONS.iter().any(|a| a.0 == v)
+                || FRAME_ABLATIONS.iter().any(|a| a.0 == v)
+        };
+        for r in runs.iter().filter(|r| evaluated(&r.variant)) {
             groups
                 .entry((r.teams.clone(), r.variant.clone()))
                 .or_default()
@@ -267,7 +301,7 @@ pub fn study(req: StudyRequest) -> Result<()> {
         rows.iter()
             .find(|r| r.teams == teams && r.profile == profile && r.variant == variant)
     };
-    for r in &rows {
+    for r in rows.iter().filter(|r| VARIANTS.contains(&r.variant.as_str())) {
         if let Some(p) = r.mcnemar_p {
             tests.push(Comparison {
                 teams: r.teams.clone(),
@@ -312,10 +346,18 @@ pub fn study(req: StudyRequest) -> Result<()> {
     for (t, a) in tests.iter_mut().zip(adjusted) {
         t.holm_p_value = a;
     }
-    write_table1(&req, &rows, &tests)?;
-    write_claims(&req, &rows, &tests)?;
+    let (table_rows, ablation_rows): (Vec<Row>, Vec<Row>) = rows
+        .into_iter()
+        .partition(|r| VARIANTS.contains(&r.variant.as_str()));
+    let tests: Vec<Comparison> = tests;
+    write_table1(&req, &table_rows, &tests)?;
+    let concept_ablation = write_concept_ablation(&req, &table_rows, &ablation_rows)?;
+    write_frame_ablation(&req, &table_rows, &ablation_rows)?;
     write_figure3(&req, &runs)?;
-    write_intervention_ablation(&req, &rows, &runs)?;
+    write_intervention_ablation(&req, &table_rows, &runs)?;
+    let effects = write_effects(&req, &runs)?;
+    let more: Vec<String> = concept_ablation.into_iter().chain(effects).collect();
+    write_claims(&req, &table_rows, &tests, &more)?;
     println!("study: tables and figures in {}", req.out.display());
     Ok(())
 }
@@ -408,8 +450,202 @@ fn write_table1(req: &StudyRequest, rows: &[Row], tests: &[Comparison]) -> Resul
     Ok(())
 }
 
+/// The pooled wins of a row's seeds.
+fn pooled_wins(row: &Row) -> Vec<bool> {
+    row.seeds
+        .iter()
+        .flat_map(|s| s.wins.iter().copied())
+        .collect()
+}
+
+/// Table 3's concept ablations against the full hard model; returns the claims lines it can
+/// decide ("dropping Orientation and Position hurts most").
+fn write_concept_ablation(req: &StudyRequest, table: &[Row], ablations: &[Row]) -> Result<Vec<String>> {
+    let mut md = format!(
+        "# Table 3 (concepts): hard models trained on concept subsets
+
+Win rate, mean (std) over seeds, {} episodes per seed; Fisher's exact test of each ablation against the full hard model, seeds pooled (uncorrected).
+
+| teams | profile | model | concepts | seeds | win rate, mean (std) | vs hard: p |
+|---|---|---|---|---|---|---|
+",
+        req.episodes
+    );
+    let mut claims = Vec::new();
+    let mut keys: Vec<(&str, &str)> = ablations
+        .iter()
+        .map(|r| (r.teams.as_str(), r.profile.as_str()))
+        .collect();
+    keys.dedup();
+    for (teams, profile) in keys {
+        let hard = table
+            .iter()
+            .find(|r| r.teams == teams && r.profile == profile && r.variant == "hard");
+        if let Some(h) = hard {
+            let _ = writeln!(
+                md,
+                "| {teams} | `{profile}` | hard | all five | {} | {:.3} ({:.3}) | - |",
+                h.seeds.len(),
+                h.win_rate_mean,
+                h.win_rate_std
+            );
+        }
+        let mut found = Vec::new();
+        for (name, label) in CONCEPT_ABLATIONS {
+            let Some(a) = ablations
+                .iter()
+                .find(|r| r.teams == teams && r.profile == profile && r.variant == name)
+            else {
+                continue;
+            };
+            let p = hard.map(|h| fisher_of(&pooled_wins(a), &pooled_wins(h)));
+            let _ = writeln!(
+                md,
+                "| {teams} | `{profile}` | {name} | {label} | {} | {:.3} ({:.3}) | {} |",
+                a.seeds.len(),
+                a.win_rate_mean,
+                a.win_rate_std,
+                p.map_or("-".into(), |p| format!("{p:.4}"))
+            );
+            found.push((name, label, a.win_rate_mean, p));
+        }
+        if found.len() == CONCEPT_ABLATIONS.len() {
+            let worst = found
+                .iter()
+                .min_by(|a, b| a.2.total_cmp(&b.2))
+                .expect("three ablations");
+            let rst = found.iter().find(|f| f.0 == "abl-rst").expect("abl-rst");
+            let verdict = if worst.0 == "abl-rst" && rst.3.is_some_and(|p| p < 0.05) {
+                "reproduced"
+            } else if worst.0 == "abl-rst" {
+                "lowest, but not significantly below hard"
+            } else {
+                "not reproduced"
+            };
+            let figures: Vec<String> = found
+                .iter()
+                .map(|f| format!("{} {:.3}", f.1, f.2))
+                .collect();
+            claims.push(format!(
+                "| dropping Orientation and Position hurts most | {teams} `{profile}` | {} (R, S, T drops O and P) | {verdict} |",
+                figures.join(", ")
+            ));
+        }
+    }
+    std::fs::write(req.out.join("table3-concepts.md"), md)?;
+    Ok(claims)
+}
+
+/// The observation-frame ablation: world-frame runs against the egocentric ones.
+fn write_frame_ablation(req: &StudyRequest, table: &[Row], ablations: &[Row]) -> Result<()> {
+    let mut md = format!(
+        "# Observation frame: egocentric against FortAttack's world frame
+
+Win rate, mean (std) over seeds, {} episodes per seed; Fisher's exact test, seeds pooled (uncorrected).
+
+| teams | profile | model | egocentric | world | p |
+|---|---|---|---|---|---|
+",
+        req.episodes
+    );
+    for w in ablations {
+        let Some((_, ego_name)) = FRAME_ABLATIONS.iter().find(|f| f.0 == w.variant) else {
+            continue;
+        };
+        let Some(e) = table
+            .iter()
+            .find(|r| r.teams == w.teams && r.profile == w.profile && r.variant == *ego_name)
+        else {
+            continue;
+        };
+        let _ = writeln!(
+            md,
+            "| {} | `{}` | {ego_name} | {:.3} ({:.3}), {} seeds | {:.3} ({:.3}), {} seeds | {:.4} |",
+            w.teams,
+            w.profile,
+            e.win_rate_mean,
+            e.win_rate_std,
+            e.seeds.len(),
+            w.win_rate_mean,
+            w.win_rate_std,
+            w.seeds.len(),
+            fisher_of(&pooled_wins(w), &pooled_wins(e))
+        );
+    }
+    std::fs::write(req.out.join("frame.md"), md)?;
+    Ok(())
+}
+
+/// The selection win rate of a run's best checkpoint (`best/eval.json`), if it has one.
+fn selection_score(run: &Run) -> Option<f64> {
+    let text = std::fs::read_to_string(run.dir.join("best/eval.json")).ok()?;
+    let v: serde_json::Value = serde_json::from_str(&text).ok()?;
+    v["win_rate"]["rate"].as_f64()
+}
+
+/// The best seed of `teams`/`variant` by selection score (the first seed when none has one).
+fn best_run<'a>(runs: &'a [Run], teams: &str, variant: &str) -> Option<&'a Run> {
+    runs.iter()
+        .filter(|r| r.teams == teams && r.variant == variant)
+        .max_by(|a, b| {
+            selection_score(a)
+                .unwrap_or(f64::MIN)
+                .total_cmp(&selection_score(b).unwrap_or(f64::MIN))
+                .then(b.seed.cmp(&a.seed))
+        })
+}
+
+/// Figure 4 and the budget curves on the best seeds; returns the claims lines of Figure 4.
+fn write_effects(req: &StudyRequest, runs: &[Run]) -> Result<Vec<String>> {
+    let load = |teams: &str, variant: &str| -> Result<Option<(intervene_policy::ConceptPolicy, String)>> {
+        let Some(run) = best_run(runs, teams, variant) else {
+            return Ok(None);
+        };
+        let dir = crate::learn::resolve_checkpoint(&run.dir)?;
+        let name = format!("{variant} {teams} seed {}", run.seed);
+        Ok(Some((load_policy(&dir, &req.device)?, name)))
+    };
+    let hard2 = load("2v2", "hard")?;
+    let hard3 = load("3v3", "hard")?;
+    let soft2 = load("2v2", "soft")?;
+    fn as_ref(
+        m: &Option<(intervene_policy::ConceptPolicy, String)>,
+    ) -> Option<(&intervene_policy::ConceptPolicy, String)> {
+        m.as_ref().map(|(p, n)| (p, n.clone()))
+    }
+    let effects = crate::study_effects::figure4(
+        as_ref(&hard2),
+        as_ref(&hard3),
+        &req.out,
+        req.episodes,
+        req.seed,
+        &req.device,
+    )?;
+    let budget_models: Vec<_> = [as_ref(&hard2), as_ref(&soft2)].into_iter().flatten().collect();
+    if !budget_models.is_empty() {
+        crate::study_effects::budget_curves(
+            &budget_models,
+            &req.out,
+            req.episodes,
+            req.seed,
+            CALIBRATION_SEED,
+            &req.device,
+        )?;
+    }
+    Ok(effects.claims)
+}
+
+/// Seed of the budget curves' calibration episodes (neither training's, selection's nor the
+/// evaluation's).
+const CALIBRATION_SEED: u64 = 0xca11b;
+
 /// The paper's claims against Table 1: reproduced, not significant, or not reproduced.
-fn write_claims(req: &StudyRequest, rows: &[Row], tests: &[Comparison]) -> Result<()> {
+fn write_claims(
+    req: &StudyRequest,
+    rows: &[Row],
+    tests: &[Comparison],
+    more: &[String],
+) -> Result<()> {
     let find = |teams: &str, profile: &str, variant: &str| {
         rows.iter()
             .find(|r| r.teams == teams && r.profile == profile && r.variant == variant)
@@ -509,7 +745,12 @@ fn write_claims(req: &StudyRequest, rows: &[Row], tests: &[Comparison]) -> Resul
             }
         }
     }
-    md.push_str("\nNot tested by these runs yet: dropping Orientation and Position hurts most (needs the concept-ablation runs), forcing Range = 1 raises the tag probability and a shared Target lowers the win rate (Figure 4).\n");
+    for line in more {
+        let _ = writeln!(md, "{line}");
+    }
+    if !more.iter().any(|l| l.contains("Orientation and Position")) {
+        md.push_str("\nNot tested by these runs yet: dropping Orientation and Position hurts most (needs every concept-ablation run of a setup).\n");
+    }
     std::fs::write(req.out.join("claims.md"), md)?;
     Ok(())
 }

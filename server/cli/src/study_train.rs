@@ -39,7 +39,9 @@ impl Job {
     }
 }
 
-/// Every run of the study, in the order they are started (the main table first, seed by seed).
+/// Every run of the study, in the order they are started: the main table's first three seeds of
+/// every team size (so that an interrupted study already gives every setup over seeds), then the
+/// 2v2 seeds 4 and 5, then the ablations.
 pub fn plan() -> Vec<Job> {
     let job = |teams: &str, name: &str, seed: u64, env_steps: u64, args: &[&str]| {
         let defenders = teams
@@ -55,11 +57,12 @@ pub fn plan() -> Vec<Job> {
     };
     let mut jobs = Vec::new();
     for (teams, seeds, env_steps) in [
-        ("2v2", 5, 3_000_000),
-        ("3v3", 3, 2_000_000),
-        ("5v5", 3, 2_000_000),
+        ("2v2", 1..=3, 3_000_000),
+        ("3v3", 1..=3, 2_000_000),
+        ("5v5", 1..=3, 2_000_000),
+        ("2v2", 4..=5, 3_000_000),
     ] {
-        for seed in 1..=seeds {
+        for seed in seeds {
             for model in ["hard", "base", "soft"] {
                 jobs.push(job(teams, model, seed, env_steps, &["--model", model]));
             }
@@ -206,8 +209,29 @@ fn run_job(exe: &Path, root: &Path, job: &Job, threads: usize) -> Result<()> {
             log_path.display()
         );
     }
+    // A train stopped by a signal saves its checkpoint and exits successfully too: only a run
+    // that reached its samples is done.
+    let reached = trained_samples(&dir)?;
+    if reached < job.samples {
+        bail!(
+            "stopped at {reached} of {} samples (interrupted); `study --train` again resumes it",
+            job.samples
+        );
+    }
     std::fs::write(dir.join("done"), "")?;
     Ok(())
+}
+
+/// The samples a run's latest checkpoint has trained on (`latest/state.json`).
+fn trained_samples(dir: &Path) -> Result<u64> {
+    let path = dir.join("latest/state.json");
+    let text =
+        std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+    let state: serde_json::Value =
+        serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+    state["global_step"]
+        .as_u64()
+        .with_context(|| format!("{}: no global_step", path.display()))
 }
 
 #[cfg(test)]
@@ -244,5 +268,33 @@ mod tests {
             hard_5v5.samples, 10_000_000,
             "2M environment steps of 5 defenders"
         );
+    }
+
+    #[test]
+    fn a_run_stopped_early_is_not_marked_done() {
+        use std::os::unix::fs::PermissionsExt;
+        let root = std::env::temp_dir().join(format!("intervene-study-train-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&root);
+        std::fs::create_dir_all(&root).unwrap();
+        // A stand-in for `intervene train` that exits successfully after `steps` samples, as a
+        // train stopped by a signal does.
+        let fake = |steps: u64| {
+            let exe = root.join(format!("fake-train-{steps}"));
+            let script = format!(
+                "#!/bin/sh\nwhile [ \"$1\" != --out ]; do shift; done\nmkdir -p \"$2/latest\"\necho '{{\"global_step\": {steps}}}' > \"$2/latest/state.json\"\n"
+            );
+            std::fs::write(&exe, script).unwrap();
+            std::fs::set_permissions(&exe, std::fs::Permissions::from_mode(0o755)).unwrap();
+            exe
+        };
+        let mut job = plan().into_iter().next().unwrap();
+        job.samples = 1000;
+        let dir = root.join(job.key());
+        let err = run_job(&fake(500), &root, &job, 1).unwrap_err();
+        assert!(err.to_string().contains("stopped at 500 of 1000"), "{err}");
+        assert!(!dir.join("done").exists());
+        run_job(&fake(1020), &root, &job, 1).unwrap();
+        assert!(dir.join("done").exists());
+        let _ = std::fs::remove_dir_all(&root);
     }
 }

@@ -237,6 +237,7 @@ fn run_jobs(req: &SweepRequest, models: &[SweepModel], jobs: &[Job]) -> Result<V
             Vec::new()
         },
         oracle_mode: req.oracle_mode,
+        budget: None,
         sampling: if req.greedy {
             Sampling::Greedy
         } else {

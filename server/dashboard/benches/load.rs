@@ -6,7 +6,9 @@
 //! Run: `cargo bench --workspace --bench load` (`-- --sessions 50,100 --seconds 10`).
 
 use burn::tensor::Device;
-use intervene_dashboard::client::Client;
+#[path = "../tests/common/client.rs"]
+mod client;
+use client::Client;
 use intervene_dashboard::{start, ServerConfig};
 use intervene_policy::{save_policy, ConceptPolicy, ModelConfig, Variant};
 use serde_json::json;

@@ -13,8 +13,7 @@ use intervene_policy::agent::{PolicyAgent, Sampling};
 use intervene_policy::load_policy;
 use intervene_sim::rng::derive_seed;
 use intervene_sim::stats::{fisher_exact, Proportion};
-use intervene_sim::{Action, Concept, Env, GameConfig, StrategyChoice, Teams};
-use serde_json::json;
+use intervene_sim::{Action, ConceptValue, Env, GameConfig, Strategy, StrategyChoice, Teams};
 
 struct Tally {
     wins: u64,
@@ -38,7 +37,7 @@ fn main() -> anyhow::Result<()> {
     let run = |overrides: &Overrides| -> Tally {
         let mut env = Env::new(GameConfig::sim(), teams, StrategyChoice::Sampled).unwrap();
         let mut agent = PolicyAgent::new(&policy, 2, &device);
-        let operator = overrides.operator_nodes(&schema, 2);
+        let operator = overrides.operator_nodes(schema.len(), 2);
         let oracle = overrides.oracle();
         let mut t = Tally {
             wins: 0,
@@ -69,20 +68,13 @@ fn main() -> anyhow::Result<()> {
         }
         t
     };
-    let with = |concept: Concept,
-                opponent: Option<usize>,
-                value: serde_json::Value,
-                defenders: &[usize]| {
+    // Every defender, every step, for each (value, opponent) pair.
+    let with = |forced: &[(ConceptValue, Option<usize>)]| {
         let mut o = Overrides::default();
-        o.set(
-            &schema,
-            defenders,
-            concept,
-            opponent,
-            value,
-            OverrideMode::Hold,
-        )
-        .unwrap();
+        for &(value, opponent) in forced {
+            o.set(&schema, &all, value, opponent, OverrideMode::Hold)
+                .unwrap();
+        }
         o
     };
     let plain = run(&Overrides::default());
@@ -102,41 +94,20 @@ fn main() -> anyhow::Result<()> {
         );
     };
     row("none", &plain);
+    use ConceptValue::{Range, Strategy as S, Target};
+    row("Strategy = left", &run(&with(&[(S(Strategy::Left), None)])));
+    row("Strategy = right", &run(&with(&[(S(Strategy::Right), None)])));
     row(
-        "Strategy = left",
-        &run(&with(Concept::Strategy, None, json!("left"), &all)),
+        "Range = in range (both opponents)",
+        &run(&with(&[(Range(true), Some(0)), (Range(true), Some(1))])),
     );
     row(
-        "Strategy = right",
-        &run(&with(Concept::Strategy, None, json!("right"), &all)),
+        "Range = out of range (both opponents)",
+        &run(&with(&[(Range(false), Some(0)), (Range(false), Some(1))])),
     );
-    let mut in_range = with(Concept::Range, Some(0), json!(true), &all);
-    in_range
-        .set(
-            &schema,
-            &all,
-            Concept::Range,
-            Some(1),
-            json!(true),
-            OverrideMode::Hold,
-        )
-        .unwrap();
-    row("Range = in range (both opponents)", &run(&in_range));
-    let mut out_of_range = with(Concept::Range, Some(0), json!(false), &all);
-    out_of_range
-        .set(
-            &schema,
-            &all,
-            Concept::Range,
-            Some(1),
-            json!(false),
-            OverrideMode::Hold,
-        )
-        .unwrap();
-    row("Range = out of range (both opponents)", &run(&out_of_range));
     row(
         "Target = opponent 1 for both defenders",
-        &run(&with(Concept::Target, None, json!(0), &all)),
+        &run(&with(&[(Target(0), None)])),
     );
     Ok(())
 }

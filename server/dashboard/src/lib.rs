@@ -7,17 +7,29 @@
 //! - [`overrides`]: overrides and oracle groups as the model's (mask, values) intervention;
 //! - [`models`]: the playable checkpoints;
 //! - [`rerun_log`]: live Rerun streams and `.rrd` export;
-//! - [`server`]: axum routes, sessions as tasks, limits and security;
-//! - [`client`]: a WebSocket client speaking the protocol (tests and the load benchmark).
+//! - [`config`]: `serve`'s settings and their validation;
+//! - [`server`]: the shared state and [`start`];
+//! - [`routes`]: the axum router (static files, `/ws`, `/api/*`) and its layers;
+//! - [`guard`]: the Host / Origin check and the token, as middleware;
+//! - [`ws`]: one WebSocket session as a task (limits, timeouts, the writer);
+//! - [`error`]: the HTTP refusals, as one error type.
+//!
+//! Data flows one way: a client message is parsed ([`protocol`]) into a request the [`session`]
+//! handles; its replies go back out through [`ws`]'s writer and, when streaming, [`rerun_log`].
 
 #![warn(missing_docs)]
 
-pub mod client;
+pub mod config;
+pub mod error;
+pub mod guard;
 pub mod models;
 pub mod overrides;
 pub mod protocol;
 pub mod rerun_log;
+pub mod routes;
 pub mod server;
 pub mod session;
+pub mod ws;
 
-pub use server::{start, RunningServer, ServerConfig};
+pub use config::ServerConfig;
+pub use server::{start, RunningServer};

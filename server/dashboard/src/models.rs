@@ -4,6 +4,7 @@
 //! A folder that does not load (a corrupt or hostile `model.json`, weights that do not fit) is
 //! skipped with a warning naming the file and the field; the server starts with the rest.
 
+use intervene_sim::Named;
 use anyhow::{Context, Result};
 use burn::tensor::Device;
 use intervene_policy::{load_policy, ConceptPolicy, ModelConfig, Variant};
@@ -25,11 +26,11 @@ pub struct Model {
 
 /// Every model folder in `dir`; untrained hard, soft and base 2v2 models are added for any variant
 /// missing there. Sorted so that the first is the model a new session opens on. Folders that do
-/// not load are skipped, each with a warning on stderr.
+/// not load are skipped, each with a warning (`tracing`).
 pub fn load_models(dir: &Path, device: &Device) -> Result<Vec<Model>> {
     let (models, skipped) = load_models_skipping(dir, device)?;
     for why in &skipped {
-        eprintln!("warning: skipping a model: {why}");
+        tracing::warn!("skipping a model: {why}");
     }
     Ok(models)
 }
@@ -67,7 +68,7 @@ pub fn load_models_skipping(dir: &Path, device: &Device) -> Result<(Vec<Model>, 
         }
     }
     let teams = Teams::equal(2);
-    for variant in Variant::ALL {
+    for &variant in Variant::all() {
         if !models
             .iter()
             .any(|m| m.policy.config.variant == variant.name() && m.teams == teams)

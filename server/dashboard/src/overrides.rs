@@ -4,157 +4,80 @@
 //! and, in the default corrective mode, replaces only the mispredicted groups (overwrite mode
 //! replaces every chosen group). Operator overrides win over the oracle on the nodes they share.
 
-use crate::protocol::{ErrorCode, OverrideItem, OverrideMode, ServerMessage};
+use intervene_sim::Named;
+use crate::protocol::{OverrideItem, OverrideMode};
 use intervene_policy::agent::Oracle;
 use intervene_policy::NodeOverrides;
-use intervene_sim::{Concept, ConceptSchema, OracleMode, Strategy};
+use intervene_sim::{Concept, ConceptError, ConceptSchema, ConceptValue, OracleMode};
 
 /// Overrides and oracle groups in force in a session.
 #[derive(Clone, Debug, Default)]
 pub struct Overrides {
-    /// Operator overrides, one per (defender, concept, opponent).
-    pub items: Vec<OverrideItem>,
+    /// Operator overrides, one per (defender, concept, opponent), each with the nodes it sets.
+    forced: Vec<Forced>,
     /// Concepts the oracle watches (set to their true values when mispredicted, or always).
     pub oracle: Vec<Concept>,
     /// How the oracle intervenes: corrective (the paper's protocol, the default) or overwrite.
     pub oracle_mode: OracleMode,
 }
 
-/// A validated override's nodes: `(node, value)` pairs of one defender.
-type Nodes = Vec<(usize, f32)>;
-
-fn refuse(code: ErrorCode, message: String) -> ServerMessage {
-    crate::protocol::error(code, message)
-}
-
-/// Checks an override against the model's schema and returns the nodes it sets.
-pub fn nodes_of(
-    schema: &ConceptSchema,
-    concept: Concept,
-    opponent: Option<usize>,
-    value: &serde_json::Value,
-) -> Result<Nodes, ServerMessage> {
-    if !schema.concepts.contains(&concept) {
-        return Err(refuse(
-            ErrorCode::Unsupported,
-            format!(
-                "this model has no {concept} concept (it has: {})",
-                names(&schema.concepts)
-            ),
-        ));
-    }
-    let n = schema.n_opponents;
-    let per_opponent = matches!(
-        concept,
-        Concept::Range | Concept::Orientation | Concept::Position
-    );
-    let group = if per_opponent {
-        let j = opponent.ok_or_else(|| {
-            refuse(
-                ErrorCode::OutOfRange,
-                format!("{concept} needs an opponent (0 to {})", n - 1),
-            )
-        })?;
-        if j >= n {
-            return Err(refuse(
-                ErrorCode::OutOfRange,
-                format!("opponent {j} does not exist (0 to {})", n - 1),
-            ));
-        }
-        schema
-            .groups_of(concept)
-            .nth(j)
-            .expect("one group per opponent")
-    } else {
-        if opponent.is_some() {
-            return Err(refuse(
-                ErrorCode::OutOfRange,
-                format!("{concept} takes no opponent"),
-            ));
-        }
-        schema.groups_of(concept).next().expect("one group")
-    };
-    let one_hot = |k: usize| {
-        (0..group.len)
-            .map(|i| (group.offset + i, (i == k) as u8 as f32))
-            .collect::<Nodes>()
-    };
-    let bad = |what: &str| {
-        refuse(
-            ErrorCode::OutOfRange,
-            format!("{concept} takes {what} (got {value})"),
-        )
-    };
-    match concept {
-        Concept::Strategy => {
-            let s: Strategy = value
-                .as_str()
-                .and_then(|s| s.parse().ok())
-                .ok_or_else(|| bad("\"left\", \"right\" or \"random\""))?;
-            Ok(one_hot(s.index()))
-        }
-        Concept::Range => {
-            let in_range = value
-                .as_bool()
-                .ok_or_else(|| bad("true (in range) or false"))?;
-            Ok(one_hot(in_range as usize))
-        }
-        Concept::Target => {
-            let j = value
-                .as_u64()
-                .filter(|&j| (j as usize) < n)
-                .ok_or_else(|| bad(&format!("an opponent index from 0 to {}", n - 1)))?;
-            Ok(one_hot(j as usize))
-        }
-        Concept::Orientation => {
-            let x = value
-                .as_f64()
-                .filter(|x| x.abs() <= std::f64::consts::PI + 1e-9)
-                .ok_or_else(|| bad("radians in [-pi, pi]"))?;
-            Ok(vec![(group.offset, x as f32)])
-        }
-        Concept::Position => {
-            let x = value
-                .as_f64()
-                .filter(|x| x.abs() <= 1.0 + 1e-9)
-                .ok_or_else(|| bad("a scaled distance in [-1, 1]"))?;
-            Ok(vec![(group.offset, x as f32)])
-        }
-    }
-}
-
-fn names(cs: &[Concept]) -> String {
-    if cs.is_empty() {
-        "none".into()
-    } else {
-        cs.iter().map(|c| c.name()).collect::<Vec<_>>().join(", ")
-    }
+/// One operator override and the `(node, value)` pairs of its defender's row that it sets,
+/// encoded once when it was set (the model, and so the schema, cannot change under it: a new
+/// model clears the overrides).
+#[derive(Clone, Debug)]
+struct Forced {
+    item: OverrideItem,
+    nodes: Vec<(usize, f32)>,
 }
 
 impl Overrides {
-    /// Adds (or replaces) an override for `defenders`, after validating it.
+    /// Adds (or replaces) an override of `value`'s concept group about `opponent` for
+    /// `defenders`, after checking it against the model's schema.
     pub fn set(
         &mut self,
         schema: &ConceptSchema,
         defenders: &[usize],
-        concept: Concept,
+        value: ConceptValue,
         opponent: Option<usize>,
-        value: serde_json::Value,
         mode: OverrideMode,
-    ) -> Result<(), ServerMessage> {
-        nodes_of(schema, concept, opponent, &value)?;
+    ) -> Result<(), ConceptError> {
+        let nodes = schema.encode(value, opponent)?;
+        let concept = value.concept();
         for &d in defenders {
-            self.items
-                .retain(|o| !(o.defender == d && o.concept == concept && o.opponent == opponent));
-            self.items.push(OverrideItem {
-                defender: d,
-                concept,
-                opponent,
-                value: value.clone(),
-                mode,
+            self.forced.retain(|f| {
+                let o = &f.item;
+                !(o.defender == d && o.concept == concept && o.opponent == opponent)
+            });
+            self.forced.push(Forced {
+                item: OverrideItem {
+                    defender: d,
+                    concept,
+                    opponent,
+                    value,
+                    mode,
+                },
+                nodes: nodes.clone(),
             });
         }
         Ok(())
+    }
+
+    /// The operator overrides in force, in the order they were set.
+    pub fn items(&self) -> impl Iterator<Item = &OverrideItem> {
+        self.forced.iter().map(|f| &f.item)
+    }
+
+    /// A copy without the one-step overrides (what a batch compares: the standing intervention).
+    pub fn held(&self) -> Overrides {
+        Overrides {
+            forced: self
+                .forced
+                .iter()
+                .filter(|f| f.item.mode == OverrideMode::Hold)
+                .cloned()
+                .collect(),
+            ..self.clone()
+        }
     }
 
     /// Removes the overrides matching every given field.
@@ -164,7 +87,8 @@ impl Overrides {
         concept: Option<Concept>,
         opponent: Option<usize>,
     ) {
-        self.items.retain(|o| {
+        self.forced.retain(|f| {
+            let o = &f.item;
             !(defender.is_none_or(|d| o.defender == d)
                 && concept.is_none_or(|c| o.concept == c)
                 && opponent.is_none_or(|j| o.opponent == Some(j)))
@@ -173,30 +97,25 @@ impl Overrides {
 
     /// Drops the one-step overrides (after they were applied); whether any was dropped.
     pub fn expire_once(&mut self) -> bool {
-        let before = self.items.len();
-        self.items.retain(|o| o.mode == OverrideMode::Hold);
-        self.items.len() != before
+        let before = self.forced.len();
+        self.forced.retain(|f| f.item.mode == OverrideMode::Hold);
+        self.forced.len() != before
     }
 
     /// Whether nothing is forced.
     pub fn is_empty(&self) -> bool {
-        self.items.is_empty() && self.oracle.is_empty()
+        self.forced.is_empty() && self.oracle.is_empty()
     }
 
-    /// The operator's node mask and values for `n_defenders` defenders (the oracle is not in it:
-    /// see [`Overrides::oracle`]).
-    pub fn operator_nodes(&self, schema: &ConceptSchema, n_defenders: usize) -> NodeOverrides {
-        let j = schema.len();
+    /// The operator's node mask and values for `n_defenders` defenders over a layout of `j`
+    /// nodes (the oracle is not in it: see [`Overrides::oracle`]).
+    pub fn operator_nodes(&self, j: usize, n_defenders: usize) -> NodeOverrides {
         let mut out = NodeOverrides::none(n_defenders, j);
-        if j == 0 {
-            return out;
-        }
-        for o in self.items.iter().filter(|o| o.defender < n_defenders) {
-            if let Ok(nodes) = nodes_of(schema, o.concept, o.opponent, &o.value) {
-                for (i, v) in nodes {
-                    out.mask[o.defender * j + i] = 1.0;
-                    out.values[o.defender * j + i] = v;
-                }
+        for f in self.forced.iter().filter(|f| f.item.defender < n_defenders) {
+            let row = f.item.defender * j;
+            for &(i, v) in &f.nodes {
+                out.mask[row + i] = 1.0;
+                out.values[row + i] = v;
             }
         }
         out
@@ -207,27 +126,23 @@ impl Overrides {
         (!self.oracle.is_empty()).then(|| Oracle::new(&self.oracle, self.oracle_mode))
     }
 
-    /// The intervention in words (for batch results), counting defenders and opponents from 1
-    /// as the schema's labels do.
+    /// The standing intervention in words (for batch results), counting defenders and opponents
+    /// from 1 as the schema's labels and the UI's chips do.
     pub fn describe(&self) -> String {
         let mut parts: Vec<String> = self
-            .items
-            .iter()
+            .items()
             .filter(|o| o.mode == OverrideMode::Hold)
-            .map(|o| match o.opponent {
-                Some(j) => format!(
-                    "defender {}: {} of opponent {j} = {}",
-                    o.defender, o.concept, o.value
-                ),
-                None => format!("defender {}: {} = {}", o.defender, o.concept, o.value),
+            .map(|o| {
+                let what = match o.opponent {
+                    Some(j) => format!("{} of opponent {}", o.concept, j + 1),
+                    None => o.concept.to_string(),
+                };
+                format!("defender {}: {what} = {}", o.defender + 1, o.value)
             })
             .collect();
         if !self.oracle.is_empty() {
-            parts.push(format!(
-                "oracle ({}): {}",
-                self.oracle_mode,
-                names(&self.oracle)
-            ));
+            let names: Vec<_> = self.oracle.iter().map(|c| c.name()).collect();
+            parts.push(format!("oracle ({}): {}", self.oracle_mode, names.join(", ")));
         }
         if parts.is_empty() {
             "none".into()
@@ -241,78 +156,36 @@ impl Overrides {
 mod tests {
     use super::*;
     use intervene_policy::agent::AgentStep;
-    use serde_json::json;
+    use intervene_sim::Strategy;
 
-    #[test]
-    fn overrides_map_to_the_right_nodes() {
-        let s = ConceptSchema::hard(2);
-        assert_eq!(
-            nodes_of(&s, Concept::Strategy, None, &json!("right")).unwrap(),
-            vec![(4, 0.0), (5, 1.0), (6, 0.0)]
-        );
-        assert_eq!(
-            nodes_of(&s, Concept::Range, Some(1), &json!(true)).unwrap(),
-            vec![(2, 0.0), (3, 1.0)]
-        );
-        assert_eq!(
-            nodes_of(&s, Concept::Target, None, &json!(1)).unwrap(),
-            vec![(7, 0.0), (8, 1.0)]
-        );
-        assert_eq!(
-            nodes_of(&s, Concept::Orientation, Some(0), &json!(0.5)).unwrap(),
-            vec![(9, 0.5)]
-        );
-        assert_eq!(
-            nodes_of(&s, Concept::Position, Some(1), &json!(-0.25)).unwrap(),
-            vec![(12, -0.25)]
-        );
+    fn hold(o: &mut Overrides, s: &ConceptSchema, d: &[usize], v: ConceptValue, j: Option<usize>) {
+        o.set(s, d, v, j, OverrideMode::Hold).unwrap();
     }
 
     #[test]
-    fn bad_overrides_are_refused_with_a_code() {
-        let hard = ConceptSchema::hard(2);
-        let soft = ConceptSchema::soft(2);
-        let code = |r: Result<Nodes, ServerMessage>| match r {
-            Err(ServerMessage::Error { code, .. }) => code,
-            other => panic!("{other:?}"),
+    fn overrides_map_to_the_right_nodes_of_the_right_defender() {
+        let s = ConceptSchema::hard(2);
+        let j = s.len();
+        let mut o = Overrides::default();
+        hold(&mut o, &s, &[1], ConceptValue::Strategy(Strategy::Right), None);
+        hold(&mut o, &s, &[0], ConceptValue::Range(true), Some(1));
+        hold(&mut o, &s, &[0], ConceptValue::Position(-0.25), Some(1));
+        let n = o.operator_nodes(j, 2);
+        let forced = |d: usize| -> Vec<(usize, f32)> {
+            (0..j)
+                .filter(|&i| n.mask[d * j + i] != 0.0)
+                .map(|i| (i, n.values[d * j + i]))
+                .collect()
         };
-        assert_eq!(
-            code(nodes_of(&soft, Concept::Orientation, Some(0), &json!(0.1))),
-            ErrorCode::Unsupported
-        );
-        assert_eq!(
-            code(nodes_of(
-                &ConceptSchema::new(2, &[]),
-                Concept::Strategy,
-                None,
-                &json!("left")
-            )),
-            ErrorCode::Unsupported
-        );
-        assert_eq!(
-            code(nodes_of(&hard, Concept::Range, Some(2), &json!(true))),
-            ErrorCode::OutOfRange
-        );
-        assert_eq!(
-            code(nodes_of(&hard, Concept::Range, None, &json!(true))),
-            ErrorCode::OutOfRange
-        );
-        assert_eq!(
-            code(nodes_of(&hard, Concept::Strategy, None, &json!("up"))),
-            ErrorCode::OutOfRange
-        );
-        assert_eq!(
-            code(nodes_of(&hard, Concept::Target, None, &json!(5))),
-            ErrorCode::OutOfRange
-        );
-        assert_eq!(
-            code(nodes_of(&hard, Concept::Position, Some(0), &json!(3.0))),
-            ErrorCode::OutOfRange
-        );
-        assert_eq!(
-            code(nodes_of(&hard, Concept::Strategy, Some(0), &json!("left"))),
-            ErrorCode::OutOfRange
-        );
+        assert_eq!(forced(0), vec![(2, 0.0), (3, 1.0), (12, -0.25)]);
+        assert_eq!(forced(1), vec![(4, 0.0), (5, 1.0), (6, 0.0)]);
+        // An override the schema refuses changes nothing.
+        let before = o.items().count();
+        let soft = ConceptSchema::soft(2);
+        assert!(o
+            .set(&soft, &[0], ConceptValue::Orientation(0.1), Some(0), OverrideMode::Hold)
+            .is_err());
+        assert_eq!(o.items().count(), before);
     }
 
     #[test]
@@ -339,7 +212,7 @@ mod tests {
         // What the policy agent lays on the step's predictions: the operator's nodes, then the
         // oracle's corrections under them.
         let forced_nodes = |o: &Overrides, step: &AgentStep| {
-            let mut n = o.operator_nodes(&s, 1);
+            let mut n = o.operator_nodes(j, 1);
             if let Some(oracle) = o.oracle() {
                 oracle.apply(&s, &step.predicted, &step.oracle, &step.valid, &mut n);
             }
@@ -353,54 +226,49 @@ mod tests {
         o.oracle_mode = OracleMode::Overwrite;
         assert_eq!(forced(&o), vec![4, 5, 6, 7, 8], "overwrite: both groups");
         o.oracle_mode = OracleMode::Corrective;
-        o.set(
-            &s,
-            &[0],
-            Concept::Target,
-            None,
-            json!(0),
-            OverrideMode::Hold,
-        )
-        .unwrap();
+        hold(&mut o, &s, &[0], ConceptValue::Target(0), None);
         let n = forced_nodes(&o, &step);
         assert_eq!(&n.values[7..9], &[1.0, 0.0], "the operator's Target wins");
-        assert!(o
-            .describe()
-            .contains("oracle (corrective): strategy, target"));
+        assert_eq!(
+            o.describe(),
+            "defender 1: target = opponent 1; oracle (corrective): strategy, target"
+        );
         // Where the truth is a tagged agent's constant the oracle has nothing to restore.
         let mut untrue = step.clone();
         untrue.valid[7..9].fill(0.0);
-        o.items.clear();
+        o.clear(None, None, None);
         let n = forced_nodes(&o, &untrue);
         assert!(n.mask.iter().all(|&m| m == 0.0), "{:?}", n.mask);
     }
 
     #[test]
-    fn set_replaces_and_clear_matches() {
+    fn set_replaces_clear_matches_and_once_expires() {
         let s = ConceptSchema::hard(2);
         let mut o = Overrides::default();
-        o.set(
-            &s,
-            &[0, 1],
-            Concept::Strategy,
-            None,
-            json!("left"),
-            OverrideMode::Hold,
-        )
-        .unwrap();
+        hold(&mut o, &s, &[0, 1], ConceptValue::Strategy(Strategy::Left), None);
         o.set(
             &s,
             &[0],
-            Concept::Strategy,
+            ConceptValue::Strategy(Strategy::Right),
             None,
-            json!("right"),
             OverrideMode::Once,
         )
         .unwrap();
-        assert_eq!(o.items.len(), 2);
+        assert_eq!(o.items().count(), 2);
+        assert_eq!(o.held().items().count(), 1, "a batch compares the held ones");
+        assert_eq!(
+            o.describe(),
+            "defender 2: strategy = left",
+            "counted from 1, once-overrides left out"
+        );
         assert!(o.expire_once());
-        assert_eq!(o.items.len(), 1);
+        assert_eq!(o.items().count(), 1);
+        hold(&mut o, &s, &[1], ConceptValue::Range(false), Some(0));
+        assert_eq!(
+            o.describe(),
+            "defender 2: strategy = left; defender 2: range of opponent 1 = out of range"
+        );
         o.clear(Some(1), None, None);
-        assert!(o.items.is_empty());
+        assert!(o.is_empty());
     }
 }

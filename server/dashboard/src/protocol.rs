@@ -1,12 +1,15 @@
 //! The dashboard's wire protocol, version 1: JSON text messages over one WebSocket per browser
-//! session, each an object with a `type`. This module is the only Rust definition of the protocol;
-//! `web/js/protocol.js` mirrors it, and `docs/protocol.md` shows every message.
+//! session, each an object with a `type`. This module is the one definition of the protocol:
+//! [`json_schema`] derives its JSON Schema from these types (committed as
+//! `docs/protocol.schema.json`), and the shared fixtures in `tests/fixtures/protocol/` are checked
+//! against both these types and `web/js/protocol.js`. `docs/protocol.md` shows every message.
 //!
 //! Client messages are parsed strictly (unknown types and unknown fields are errors); every error
 //! is answered with an [`ServerMessage::Error`] and the session goes on.
 
 use intervene_sim::stats::Proportion;
-use intervene_sim::{Concept, ConceptSchema, OracleMode, TagEvent};
+use intervene_sim::{Concept, ConceptError, ConceptSchema, ConceptValue, OracleMode, TagEvent};
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
@@ -14,7 +17,7 @@ use std::collections::BTreeMap;
 pub const PROTOCOL_VERSION: u32 = 1;
 
 /// What the browser sends.
-#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Deserialize, JsonSchema)]
 #[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
 pub enum ClientMessage {
     /// Start a new episode (every field optional: the current choice is kept).
@@ -48,7 +51,10 @@ pub enum ClientMessage {
         /// The opponent, for Range, Orientation and Position (0-based).
         opponent: Option<usize>,
         /// Strategy: "left" | "right" | "random"; Range: true (in range) | false;
-        /// Target: opponent index; Orientation: radians; Position: scaled distance in [-1, 1].
+        /// Target: opponent index; Orientation: radians; Position: scaled distance in [-1, 1]
+        /// (the choices and bounds of the model's schema). Parsed into a [`ConceptValue`] by
+        /// [`override_value`] as the message arrives, so that a value of the wrong kind is
+        /// answered naming the concept.
         value: serde_json::Value,
         /// `hold` (until cleared, the default) or `once` (the next step only).
         mode: Option<OverrideMode>,
@@ -90,7 +96,7 @@ pub enum ClientMessage {
 }
 
 /// Playback commands.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum ControlAction {
     /// Run at the chosen speed.
@@ -102,7 +108,7 @@ pub enum ControlAction {
 }
 
 /// How long an override lasts.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default, JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum OverrideMode {
     /// Until cleared.
@@ -113,7 +119,7 @@ pub enum OverrideMode {
 }
 
 /// Which of the two twins a frame belongs to.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum Pane {
     /// The episode (with the operator's overrides).
@@ -123,7 +129,7 @@ pub enum Pane {
 }
 
 /// What the server sends.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, JsonSchema)]
 #[serde(tag = "type", rename_all = "snake_case")]
 pub enum ServerMessage {
     /// First message of a session.
@@ -160,7 +166,7 @@ pub enum ServerMessage {
 }
 
 /// Kinds of errors.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum ErrorCode {
     /// Not JSON, or not an object with a known `type` and the right fields.
@@ -178,7 +184,7 @@ pub enum ErrorCode {
 }
 
 /// The session's opening message.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, JsonSchema)]
 pub struct Hello {
     /// [`PROTOCOL_VERSION`].
     pub protocol: u32,
@@ -201,7 +207,7 @@ pub struct Hello {
 }
 
 /// One playable model.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, JsonSchema)]
 pub struct ModelInfo {
     /// Name to ask for.
     pub name: String,
@@ -216,7 +222,7 @@ pub struct ModelInfo {
 }
 
 /// Limits on what a session may ask.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, JsonSchema)]
 pub struct Limits {
     /// Largest accepted message, bytes.
     pub max_message_bytes: usize,
@@ -229,7 +235,7 @@ pub struct Limits {
 }
 
 /// A new episode.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, JsonSchema)]
 pub struct EpisodeInfo {
     /// Episode number within the session.
     pub episode: u64,
@@ -254,7 +260,7 @@ pub struct EpisodeInfo {
 }
 
 /// Arena geometry.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, JsonSchema)]
 pub struct ArenaInfo {
     /// `[x_min, x_max]`.
     pub x_bounds: [f32; 2],
@@ -276,7 +282,7 @@ pub struct ArenaInfo {
 
 /// One step of one pane: the state, and what the policy makes of it (its action is executed by
 /// the next step).
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, JsonSchema)]
 pub struct Frame {
     /// Which twin.
     pub pane: Pane,
@@ -304,7 +310,7 @@ pub struct Frame {
 }
 
 /// One agent.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, JsonSchema)]
 pub struct AgentView {
     /// `defender` or `attacker`.
     pub team: &'static str,
@@ -327,7 +333,7 @@ pub struct AgentView {
 }
 
 /// One defender's policy output on this state.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, JsonSchema)]
 pub struct DefenderView {
     /// Defender index.
     pub index: usize,
@@ -348,7 +354,7 @@ pub struct DefenderView {
 }
 
 /// How an episode ended.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, JsonSchema)]
 pub struct OutcomeView {
     /// `fort_reached`, `all_tagged` or `time_limit`.
     pub outcome: String,
@@ -357,7 +363,7 @@ pub struct OutcomeView {
 }
 
 /// How the twins compare at this step.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, JsonSchema)]
 pub struct TwinView {
     /// Step at which the fork was made.
     pub forked_at: u32,
@@ -368,7 +374,7 @@ pub struct TwinView {
 }
 
 /// The overrides in force.
-#[derive(Clone, Debug, Default, Serialize)]
+#[derive(Clone, Debug, Default, Serialize, JsonSchema)]
 pub struct OverrideState {
     /// Operator overrides.
     pub overrides: Vec<OverrideItem>,
@@ -379,7 +385,7 @@ pub struct OverrideState {
 }
 
 /// One operator override.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, JsonSchema)]
 pub struct OverrideItem {
     /// Defender index.
     pub defender: usize,
@@ -387,14 +393,14 @@ pub struct OverrideItem {
     pub concept: Concept,
     /// Opponent, for per-opponent concepts.
     pub opponent: Option<usize>,
-    /// The forced value, as sent.
-    pub value: serde_json::Value,
+    /// The forced value (on the wire, the bare JSON value the override sent).
+    pub value: ConceptValue,
     /// Hold or once.
     pub mode: OverrideMode,
 }
 
 /// A batch comparison's outcome.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, JsonSchema)]
 pub struct BatchResult {
     /// Episodes per arm.
     pub episodes: u64,
@@ -410,6 +416,24 @@ pub struct BatchResult {
     pub fisher_p: f64,
 }
 
+/// Parses an override's value for `concept`; the error is ready to send.
+pub fn override_value(
+    concept: Concept,
+    value: &serde_json::Value,
+) -> Result<ConceptValue, ServerMessage> {
+    ConceptValue::from_json(concept, value).map_err(concept_error)
+}
+
+/// A concept the model lacks is `unsupported`; any other misfit (a missing or extra opponent, a
+/// value of the wrong kind or out of bounds) is `out_of_range`.
+pub fn concept_error(e: ConceptError) -> ServerMessage {
+    let code = match e {
+        ConceptError::NotInModel { .. } => ErrorCode::Unsupported,
+        _ => ErrorCode::OutOfRange,
+    };
+    error(code, e.to_string())
+}
+
 /// Parses one client message; the error is ready to send.
 pub fn parse_client(text: &str, max_bytes: usize) -> Result<ClientMessage, ServerMessage> {
     if text.len() > max_bytes {
@@ -421,7 +445,32 @@ pub fn parse_client(text: &str, max_bytes: usize) -> Result<ClientMessage, Serve
             ),
         ));
     }
+    // serde reads an internally tagged enum from an array too (`["fork"]`); the protocol's
+    // messages are objects only.
+    if !text.trim_start().starts_with('{') {
+        return Err(error(
+            ErrorCode::BadMessage,
+            "a message is a JSON object with a \"type\" field",
+        ));
+    }
     serde_json::from_str(text).map_err(|e| error(ErrorCode::BadMessage, e.to_string()))
+}
+
+/// The protocol's JSON Schema (draft 2020-12), derived from the types above: its `$defs` hold
+/// `ClientMessage` and `ServerMessage` and everything they refer to, and its root is an object
+/// with a `client` and a `server` property, one of each.
+pub fn json_schema() -> serde_json::Value {
+    /// Both directions, so that one document defines every message.
+    #[derive(JsonSchema)]
+    #[schemars(title = "Intervene dashboard protocol")]
+    #[allow(dead_code)]
+    struct Protocol {
+        /// What the browser sends.
+        client: ClientMessage,
+        /// What the server sends.
+        server: ServerMessage,
+    }
+    schemars::schema_for!(Protocol).to_value()
 }
 
 /// An error message.

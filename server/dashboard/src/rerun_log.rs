@@ -7,6 +7,7 @@
 //! applied,true}` (scalars, one per concept node), `actions/defender_<d>/<action>` (scalars, the
 //! action distribution), and `events` (text log: episode starts, overrides, outcomes).
 
+use intervene_sim::Named;
 use crate::protocol::{EpisodeInfo, Frame, OverrideState};
 use anyhow::{Context, Result};
 use intervene_sim::ConceptSchema;

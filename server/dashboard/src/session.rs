@@ -5,6 +5,7 @@
 //! recorded steps, and batch comparisons. The server (`server.rs`) feeds it client messages and
 //! ticks, and sends what it returns.
 
+use intervene_sim::Named;
 use crate::models::Model;
 use crate::overrides::Overrides;
 use crate::protocol::{
@@ -50,7 +51,7 @@ fn act(
     model: &Model,
     rng: &mut Rng,
 ) -> AgentStep {
-    let operator = overrides.operator_nodes(model.policy.schema(), env.teams().defenders);
+    let operator = overrides.operator_nodes(model.policy.schema().len(), env.teams().defenders);
     let oracle = overrides.oracle();
     agent.act_with_oracle(env, Some(&operator), oracle.as_ref(), Sampling::Sample, rng)
 }
@@ -199,10 +200,7 @@ impl Session {
                 .map(|s| s.to_string())
                 .collect(),
             max_severity: MAX_SEVERITY,
-            strategies: ["sampled", "left", "right", "random"]
-                .iter()
-                .map(|s| s.to_string())
-                .collect(),
+            strategies: StrategyChoice::all().map(|s| s.to_string()).collect(),
             actions: Action::ALL.iter().map(|a| a.name().to_string()).collect(),
             limits,
         })
@@ -273,7 +271,7 @@ impl Session {
 
     fn override_state(&self) -> ServerMessage {
         ServerMessage::Overrides(OverrideState {
-            overrides: self.overrides.items.clone(),
+            overrides: self.overrides.items().cloned().collect(),
             oracle: self.overrides.oracle.clone(),
             oracle_mode: self.overrides.oracle_mode,
         })
@@ -408,17 +406,20 @@ impl Session {
                     Some(d) => vec![d],
                     None => (0..nd).collect(),
                 };
+                let value = match crate::protocol::override_value(concept, &value) {
+                    Ok(v) => v,
+                    Err(e) => return Reply::one(e),
+                };
                 let schema = self.model().policy.schema().clone();
                 match self.overrides.set(
                     &schema,
                     &defenders,
-                    concept,
-                    opponent,
                     value,
+                    opponent,
                     mode.unwrap_or_default(),
                 ) {
                     Ok(()) => Reply::one(self.override_state()),
-                    Err(e) => Reply::one(e),
+                    Err(e) => Reply::one(crate::protocol::concept_error(e)),
                 }
             }
             ClientMessage::ClearOverride {
@@ -511,17 +512,7 @@ impl Session {
                     model: self.model().clone(),
                     game: self.main.env.config().clone(),
                     choice: self.choice,
-                    overrides: Overrides {
-                        items: self
-                            .overrides
-                            .items
-                            .iter()
-                            .filter(|o| o.mode == crate::protocol::OverrideMode::Hold)
-                            .cloned()
-                            .collect(),
-                        oracle: self.overrides.oracle.clone(),
-                        oracle_mode: self.overrides.oracle_mode,
-                    },
+                    overrides: self.overrides.held(),
                     episodes,
                     seed,
                 };
@@ -710,7 +701,7 @@ impl BatchJob {
         let schema = self.model.policy.schema();
         // The intervened arm: the held operator overrides and the oracle, as the live episode
         // applies them; the plain arm: nothing.
-        let operator = self.overrides.operator_nodes(schema, teams.defenders);
+        let operator = self.overrides.operator_nodes(schema.len(), teams.defenders);
         let oracle = self.overrides.oracle();
         let arms = [(Some(&operator), oracle.as_ref()), (None, None)];
         let mut wins = [0u64; 2];

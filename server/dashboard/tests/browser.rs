@@ -47,8 +47,9 @@ async fn the_page_loads_renders_frames_applies_a_click_override_and_forks() {
 }
 
 #[test]
-fn the_javascript_protocol_mirror_matches_protocol_rs() {
-    // `web/js/protocol.js` against `server/dashboard/src/protocol.rs` (node's own test runner).
+fn the_javascript_protocol_agrees_with_the_shared_fixtures_and_schema() {
+    // `web/js/protocol.js` against `tests/fixtures/protocol/` and `docs/protocol.schema.json`,
+    // which `protocol_fixtures.rs` checks against the Rust types (node's own test runner).
     let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tests/browser");
     let out = Command::new("node")
         .args(["--test", "protocol.test.mjs"])

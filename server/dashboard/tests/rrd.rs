@@ -2,7 +2,9 @@
 //! `rerun rrd print`, from the `rerun-sdk==0.36.3` wheel that `.ci/run` installs) and lists the
 //! expected entities; so does the per-episode export.
 
-use intervene_dashboard::client::Client;
+#[path = "common/client.rs"]
+mod client;
+use client::Client;
 use intervene_dashboard::rerun_log::RerunTarget;
 use intervene_dashboard::{start, ServerConfig};
 use serde_json::json;
@@ -115,7 +117,7 @@ async fn rerun_save_writes_a_valid_recording_with_the_expected_entities() {
 }
 
 async fn export_bytes(addr: std::net::SocketAddr, path: &str) -> Vec<u8> {
-    let (head, body) = intervene_dashboard::client::http_get(addr, path)
+    let (head, body) = client::http_get(addr, path)
         .await
         .unwrap();
     assert!(head.starts_with("HTTP/1.1 200"), "{head}");

@@ -2,7 +2,9 @@
 //! frames, overrides reaching the concept layer, the oracle (corrective and overwrite), the live
 //! severity, twins, scrubbing, batches, exports, malformed input, limits, security and shutdown.
 
-use intervene_dashboard::client::Client;
+#[path = "common/client.rs"]
+mod client;
+use client::Client;
 use intervene_dashboard::{start, RunningServer, ServerConfig};
 use serde_json::{json, Value};
 use std::time::Duration;
@@ -785,7 +787,7 @@ async fn the_ui_is_served_and_paths_cannot_escape_it() {
 }
 
 async fn http_get(addr: std::net::SocketAddr, path: &str) -> (String, Vec<u8>) {
-    intervene_dashboard::client::http_get(addr, path)
+    client::http_get(addr, path)
         .await
         .unwrap()
 }
@@ -807,7 +809,7 @@ async fn upgrade_with(s: &RunningServer, host: &str, origin: Option<&str>) -> (u
 }
 
 async fn request_with(s: &RunningServer, path: &str, headers: &[(&str, &str)]) -> (u16, String) {
-    let (head, body) = intervene_dashboard::client::http_request(s.addr, path, headers)
+    let (head, body) = client::http_request(s.addr, path, headers)
         .await
         .unwrap();
     let code = head

@@ -5,13 +5,19 @@
 //!
 //! The oracle (paper Section 6) reads the model's predicted concepts before it intervenes: in its
 //! default, corrective mode it replaces only mispredicted groups ([`ConceptSchema::oracle_mask`]).
+//! With a [`Budget`] (beyond the paper: the reproduction study's intervention-budget curves) it may
+//! look at no more than k groups per defender and step, chosen without seeing the truth: the k the
+//! model is least sure of, or k at random.
 
 use crate::lstm::LstmState;
 use crate::model::{ConceptPolicy, Intervention};
 use burn::tensor::activation::softmax;
 use burn::tensor::{Device, Tensor, TensorData};
-use intervene_sim::rng::Rng;
-use intervene_sim::{Action, Concept, ConceptSchema, Env, OracleMode, OracleTolerance, Outcome};
+use intervene_sim::rng::{derive_seed, Rng};
+use intervene_sim::{
+    Action, Concept, ConceptKind, ConceptSchema, Env, OracleMode, OracleTolerance, Outcome,
+};
+use std::collections::BTreeMap;
 
 /// How actions are drawn from the policy's distribution.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -56,6 +62,68 @@ pub struct Oracle {
     pub mode: OracleMode,
     /// When a continuous concept counts as mispredicted.
     pub tolerance: OracleTolerance,
+    /// At most this many groups per defender and step (none: every watched group).
+    pub budget: Option<Budget>,
+}
+
+/// An oracle's budget: it looks at no more than `k` of the watched groups of each defender at
+/// each step, picked without seeing the truth, and intervenes on those (in its mode: corrective
+/// replaces the ones that are wrong).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Budget {
+    /// Groups per defender and step.
+    pub k: usize,
+    /// How the `k` are picked.
+    pub pick: BudgetPick,
+    /// A continuous concept's predicted error, as the probability that a group of it is
+    /// mispredicted (outside [`OracleTolerance`]). The model has no error head, so this is the
+    /// concept's miss rate measured on calibration episodes; concepts missing count as 1.
+    pub continuous_miss: BTreeMap<Concept, f64>,
+}
+
+/// How a [`Budget`] picks its groups.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BudgetPick {
+    /// The groups most likely to be wrong: a discrete group's 1 - max probability (its argmax
+    /// is wrong with this probability when the model is calibrated), a continuous group's
+    /// [`Budget::continuous_miss`]; ties go to the earlier group.
+    Uncertainty,
+    /// Uniformly at random, from a hash of the step's predictions (repeatable given the
+    /// episode's seed).
+    Random,
+}
+
+impl Budget {
+    /// The watched groups (indices into `schema.groups`) it picks for one defender's row.
+    fn pick(&self, schema: &ConceptSchema, watched: &[usize], predicted: &[f32]) -> Vec<usize> {
+        let mut scored: Vec<(f64, usize)> = watched
+            .iter()
+            .map(|&gi| {
+                let g = &schema.groups[gi];
+                let score = match self.pick {
+                    BudgetPick::Uncertainty => match g.kind {
+                        ConceptKind::Discrete => {
+                            let p = &predicted[g.offset..g.offset + g.len];
+                            1.0 - p.iter().copied().fold(f32::MIN, f32::max) as f64
+                        }
+                        ConceptKind::Continuous => {
+                            self.continuous_miss.get(&g.concept).copied().unwrap_or(1.0)
+                        }
+                    },
+                    BudgetPick::Random => {
+                        let bits = predicted
+                            .iter()
+                            .fold(gi as u64, |h, x| derive_seed(h, x.to_bits() as u64));
+                        (bits >> 11) as f64 / (1u64 << 53) as f64
+                    }
+                };
+                (score, gi)
+            })
+            .collect();
+        // Highest score first; a stable sort keeps the earlier group on ties.
+        scored.sort_by(|a, b| b.0.total_cmp(&a.0));
+        scored.into_iter().take(self.k).map(|(_, gi)| gi).collect()
+    }
 }
 
 impl Oracle {
@@ -65,7 +133,14 @@ impl Oracle {
             concepts: concepts.to_vec(),
             mode,
             tolerance: OracleTolerance::default(),
+            budget: None,
         }
+    }
+
+    /// The same oracle with a budget.
+    pub fn with_budget(mut self, budget: Budget) -> Self {
+        self.budget = Some(budget);
+        self
     }
 
     /// Whether it would ever touch a concept of `schema`.
@@ -76,7 +151,9 @@ impl Oracle {
     /// Lays the oracle's corrections for `nd` rows under `overrides` (operator overrides win on
     /// the nodes they force): `predicted`, `oracle` and `valid` are `[nd * j]` in `schema`'s
     /// layout. Where `valid` is 0 (a tagged agent's constant, which the model is not trained to
-    /// predict) there is no true value to restore, and the oracle leaves the node alone.
+    /// predict) there is no true value to restore, and the oracle leaves the node alone. With a
+    /// budget, it considers only the groups the budget picks among the watched ones that are not
+    /// operator-forced and carry a true value.
     pub fn apply(
         &self,
         schema: &ConceptSchema,
@@ -97,6 +174,23 @@ impl Oracle {
                 &oracle[span.clone()],
                 &mut row,
             );
+            if let Some(budget) = &self.budget {
+                let at = |i: usize| d * j + i;
+                let watched: Vec<usize> = (0..schema.groups.len())
+                    .filter(|&gi| {
+                        let g = &schema.groups[gi];
+                        self.concepts.contains(&g.concept)
+                            && valid[at(g.offset)] != 0.0
+                            && overrides.mask[at(g.offset)] == 0.0
+                    })
+                    .collect();
+                let picked = budget.pick(schema, &watched, &predicted[span.clone()]);
+                for (gi, g) in schema.groups.iter().enumerate() {
+                    if !picked.contains(&gi) {
+                        row[g.offset..g.offset + g.len].fill(0.0);
+                    }
+                }
+            }
             for (i, &m) in span.zip(&row) {
                 if m != 0.0 && valid[i] != 0.0 && overrides.mask[i] == 0.0 {
                     overrides.mask[i] = 1.0;
@@ -186,30 +280,64 @@ impl PolicyAgent {
         sampling: Sampling,
         rng: &mut Rng,
     ) -> AgentStep {
-        let nd = self.n_defenders;
-        let obs_len = env.observation_len();
+        let start = self.episode_start;
+        self.episode_start = false;
+        self.act_lanes(
+            &[env],
+            &[start],
+            overrides,
+            oracle,
+            sampling,
+            std::slice::from_mut(rng),
+        )
+        .pop()
+        .expect("one lane")
+    }
+
+    /// One step for several envs at once, one forward pass for all their defenders: lane `e` is
+    /// `envs[e]`, its defenders rows `e * nd ..`, its actions drawn from `rngs[e]`, and
+    /// `starts[e]` says its episode begins (its recurrent state is reset). The agent must have
+    /// been made for `envs.len() * nd` defenders; `overrides`, when given, covers all those rows.
+    /// Lanes do not affect each other (the model runs in inference mode).
+    pub fn act_lanes(
+        &mut self,
+        envs: &[&Env],
+        starts: &[bool],
+        overrides: Option<&NodeOverrides>,
+        oracle: Option<&Oracle>,
+        sampling: Sampling,
+        rngs: &mut [Rng],
+    ) -> Vec<AgentStep> {
+        let rows = self.n_defenders;
+        let lanes = envs.len();
+        assert!(lanes > 0 && rows % lanes == 0, "{rows} rows for {lanes} envs");
+        let nd = rows / lanes;
+        let obs_len = envs[0].observation_len();
         let schema = self.policy.schema();
         let j = schema.len();
-        let mut obs = vec![0.0f32; nd * obs_len];
-        let mut full = vec![0.0f32; env.concept_len()];
-        let mut truth = vec![0.0f32; nd * j];
-        let mut valid = vec![0.0f32; nd * j];
-        let mut full_valid = vec![0.0f32; env.concept_len()];
-        for d in 0..nd {
-            env.write_concept_mask(d, &mut full_valid);
-            schema.select(&full_valid, &mut valid[d * j..(d + 1) * j]);
-            env.write_observation_in(
-                self.policy.config.observation_frame,
-                d,
-                &mut obs[d * obs_len..(d + 1) * obs_len],
-            );
-            env.write_concepts(d, &mut full);
-            schema.select(&full, &mut truth[d * j..(d + 1) * j]);
+        let mut obs = vec![0.0f32; rows * obs_len];
+        let mut full = vec![0.0f32; envs[0].concept_len()];
+        let mut truth = vec![0.0f32; rows * j];
+        let mut valid = vec![0.0f32; rows * j];
+        let mut full_valid = vec![0.0f32; envs[0].concept_len()];
+        let mut start_rows = vec![0.0f32; rows];
+        for (e, env) in envs.iter().enumerate() {
+            for d in 0..nd {
+                let r = e * nd + d;
+                env.write_concept_mask(d, &mut full_valid);
+                schema.select(&full_valid, &mut valid[r * j..(r + 1) * j]);
+                env.write_observation_in(
+                    self.policy.config.observation_frame,
+                    d,
+                    &mut obs[r * obs_len..(r + 1) * obs_len],
+                );
+                env.write_concepts(d, &mut full);
+                schema.select(&full, &mut truth[r * j..(r + 1) * j]);
+                start_rows[r] = starts[e] as u8 as f32;
+            }
         }
-        let obs = Tensor::<3>::from_data(TensorData::new(obs, [nd, 1, obs_len]), &self.device);
-        let start = if self.episode_start { 1.0 } else { 0.0 };
-        let starts = Tensor::<2>::full([nd, 1], start, &self.device);
-        self.episode_start = false;
+        let obs = Tensor::<3>::from_data(TensorData::new(obs, [rows, 1, obs_len]), &self.device);
+        let starts = Tensor::<2>::from_data(TensorData::new(start_rows, [rows, 1]), &self.device);
         let encoded = self.policy.encode(obs, starts, self.state.clone());
         let oracle_on = oracle.filter(|o| j > 0 && o.acts_on(schema));
         let combined = match (oracle_on, &encoded.predicted) {
@@ -217,7 +345,7 @@ impl PolicyAgent {
                 let pred: Vec<f32> = pred.clone().into_data().try_to_vec().expect("f32 concepts");
                 let mut combined = overrides
                     .cloned()
-                    .unwrap_or_else(|| NodeOverrides::none(nd, j));
+                    .unwrap_or_else(|| NodeOverrides::none(rows, j));
                 o.apply(schema, &pred, &truth, &valid, &mut combined);
                 Some(combined)
             }
@@ -227,8 +355,11 @@ impl PolicyAgent {
             .as_ref()
             .filter(|o| o.any() && j > 0)
             .map(|o| Intervention {
-                mask: Tensor::from_data(TensorData::new(o.mask.clone(), [nd, j]), &self.device),
-                values: Tensor::from_data(TensorData::new(o.values.clone(), [nd, j]), &self.device),
+                mask: Tensor::from_data(TensorData::new(o.mask.clone(), [rows, j]), &self.device),
+                values: Tensor::from_data(
+                    TensorData::new(o.values.clone(), [rows, j]),
+                    &self.device,
+                ),
             });
         let out = self.policy.heads(encoded, intervention.as_ref());
         self.state = out.state;
@@ -243,21 +374,114 @@ impl PolicyAgent {
             })
         };
         let (predicted, applied) = (read(out.concepts), read(out.applied));
-        let actions = probs
-            .chunks_exact(Action::COUNT)
-            .map(|p| Action::from_index(choose(p, sampling, rng)))
-            .collect();
-        AgentStep {
-            actions,
-            probs,
-            values,
-            predicted,
-            applied,
-            oracle: truth,
-            valid,
-            forced: combined.map_or_else(|| vec![0.0; nd * j], |c| c.mask),
+        let forced = combined.map_or_else(|| vec![0.0; rows * j], |c| c.mask);
+        let k = Action::COUNT;
+        // One lane's slice of a per-row vector of width `w`.
+        let lane = |v: &[f32], e: usize, w: usize| -> Vec<f32> {
+            if v.is_empty() {
+                Vec::new()
+            } else {
+                v[e * nd * w..(e + 1) * nd * w].to_vec()
+            }
+        };
+        (0..lanes)
+            .map(|e| {
+                let probs = lane(&probs, e, k);
+                let actions = probs
+                    .chunks_exact(k)
+                    .map(|p| Action::from_index(choose(p, sampling, &mut rngs[e])))
+                    .collect();
+                AgentStep {
+                    actions,
+                    probs,
+                    values: lane(&values, e, 1),
+                    predicted: lane(&predicted, e, j),
+                    applied: lane(&applied, e, j),
+                    oracle: lane(&truth, e, j),
+                    valid: lane(&valid, e, j),
+                    forced: lane(&forced, e, j),
+                }
+            })
+            .collect()
+    }
+}
+
+/// Plays many episodes on `lanes` envs at once with one agent, a forward pass for all of them per
+/// step (evaluation's fast path): episode `k` starts from `env.reset(seeds[k])` and draws its
+/// actions from the same stream as [`PolicyAgent::play_episode_with_oracle`] would, so it plays
+/// the same game whatever the number of lanes (up to the rounding of the batched products).
+/// `overrides`, for one env's defenders, applies to every lane at every step; `on_step(k, env,
+/// step)` sees each step of episode `k`. Returns the outcomes in seed order.
+#[allow(clippy::too_many_arguments)]
+pub fn play_episodes(
+    policy: &ConceptPolicy,
+    env: &Env,
+    lanes: usize,
+    seeds: &[u64],
+    sampling: Sampling,
+    oracle: Option<&Oracle>,
+    overrides: Option<&NodeOverrides>,
+    device: &Device,
+    mut on_step: impl FnMut(usize, &Env, &AgentStep),
+) -> Vec<Outcome> {
+    let lanes = lanes.clamp(1, seeds.len().max(1));
+    let nd = env.teams().defenders;
+    let mut agent = PolicyAgent::new(policy, lanes * nd, device);
+    let mut outcomes: Vec<Option<Outcome>> = vec![None; seeds.len()];
+    // Each lane: its env, the episode it plays, its action stream, whether it just started.
+    let mut envs: Vec<Env> = (0..lanes).map(|_| env.clone()).collect();
+    let mut episode: Vec<Option<usize>> = vec![None; lanes];
+    let mut rngs: Vec<Rng> = (0..lanes).map(|_| Rng::new(0)).collect();
+    let mut starts = vec![true; lanes];
+    let mut next = 0usize;
+    let start = |e: usize, k: usize, envs: &mut Vec<Env>, rngs: &mut Vec<Rng>| {
+        envs[e].reset(seeds[k]);
+        rngs[e] = Rng::new(derive_seed(seeds[k], 7));
+    };
+    for e in 0..lanes {
+        if next < seeds.len() {
+            start(e, next, &mut envs, &mut rngs);
+            episode[e] = Some(next);
+            next += 1;
         }
     }
+    let rows_overrides = overrides.map(|o| {
+        let mut all = NodeOverrides::none(0, 0);
+        for _ in 0..lanes {
+            all.mask.extend_from_slice(&o.mask);
+            all.values.extend_from_slice(&o.values);
+        }
+        all
+    });
+    while episode.iter().any(Option::is_some) {
+        // Lanes without an episode left keep stepping a finished env's last state; their steps
+        // are ignored (a fixed batch keeps one shape for the whole evaluation).
+        let refs: Vec<&Env> = envs.iter().collect();
+        let steps = agent.act_lanes(
+            &refs,
+            &starts,
+            rows_overrides.as_ref(),
+            oracle,
+            sampling,
+            &mut rngs,
+        );
+        starts.fill(false);
+        for (e, step) in steps.iter().enumerate() {
+            let Some(k) = episode[e] else { continue };
+            on_step(k, &envs[e], step);
+            if let Some(outcome) = envs[e].step(&step.actions) {
+                outcomes[k] = Some(outcome);
+                episode[e] = None;
+                if next < seeds.len() {
+                    start(e, next, &mut envs, &mut rngs);
+                    episode[e] = Some(next);
+                    starts[e] = true;
+                    next += 1;
+                }
+            }
+        }
+    }
+    outcomes.into_iter().map(|o| o.expect("every episode ends")).collect()
 }
 
 impl PolicyAgent {
@@ -357,5 +581,44 @@ mod tests {
             &mut o,
         );
         assert_eq!(o.mask, [1.0, 1.0, 1.0, 0.0, 0.0, 0.0]);
+    }
+
+    #[test]
+    fn a_budget_looks_at_the_least_certain_groups_only() {
+        // 1 defender, 2 opponents, Range (2 groups of 2) and Position (2 continuous groups).
+        let schema = ConceptSchema::new(2, &[Concept::Range, Concept::Position]);
+        // Range 1: sure and wrong; Range 2: unsure and wrong; Positions both off by 0.5.
+        let pred = [0.95, 0.05, 0.45, 0.55, 0.0, 0.0];
+        let truth = [0.0, 1.0, 1.0, 0.0, 0.5, 0.5];
+        let valid = [1.0; 6];
+        let all = [Concept::Range, Concept::Position];
+        let budget = |k, pick, miss: f64| Budget {
+            k,
+            pick,
+            continuous_miss: [(Concept::Position, miss)].into_iter().collect(),
+        };
+        let forced = |oracle: &Oracle| {
+            let mut o = NodeOverrides::none(1, 6);
+            oracle.apply(&schema, &pred, &truth, &valid, &mut o);
+            o.mask
+        };
+        let oracle = |b| Oracle::new(&all, OracleMode::Corrective).with_budget(b);
+        // Uncertainty: Range 2 (1 - 0.55 = 0.45) beats Range 1 (0.05); Position's measured miss
+        // rate 0.3 ranks between them.
+        let b1 = budget(1, BudgetPick::Uncertainty, 0.3);
+        assert_eq!(forced(&oracle(b1)), [0.0, 0.0, 1.0, 1.0, 0.0, 0.0]);
+        let b2 = budget(2, BudgetPick::Uncertainty, 0.3);
+        assert_eq!(forced(&oracle(b2)), [0.0, 0.0, 1.0, 1.0, 1.0, 0.0]);
+        let b3 = budget(3, BudgetPick::Uncertainty, 0.9);
+        assert_eq!(forced(&oracle(b3)), [0.0, 0.0, 1.0, 1.0, 1.0, 1.0]);
+        // Budget 0 does nothing; a budget as large as the groups is the unbudgeted oracle.
+        assert!(forced(&oracle(budget(0, BudgetPick::Random, 0.3))).iter().all(|&m| m == 0.0));
+        let unbudgeted = forced(&Oracle::new(&all, OracleMode::Corrective));
+        assert_eq!(forced(&oracle(budget(4, BudgetPick::Random, 0.3))), unbudgeted);
+        // Random picks exactly k groups' worth, repeatably.
+        let r = forced(&oracle(budget(2, BudgetPick::Random, 0.3)));
+        assert_eq!(r, forced(&oracle(budget(2, BudgetPick::Random, 0.3))));
+        let picked_groups = [r[0], r[2], r[4], r[5]].iter().filter(|&&m| m != 0.0).count();
+        assert_eq!(picked_groups, 2, "{r:?}");
     }
 }

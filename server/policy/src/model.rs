@@ -17,6 +17,7 @@ use burn::module::Module;
 use burn::nn::{Initializer, Linear};
 use burn::tensor::activation::{relu, softmax};
 use burn::tensor::{Device, Tensor};
+use intervene_sim::Named;
 use intervene_sim::{
     Action, Concept, ConceptKind, ConceptSchema, ObservationFrame, Teams, OBS_PER_AGENT,
 };
@@ -53,6 +54,8 @@ pub struct ModelConfig {
 /// The three models of the paper.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
+#[derive(strum::VariantArray, strum::IntoStaticStr)]
+#[strum(serialize_all = "snake_case")]
 pub enum Variant {
     /// All five concepts, no residual.
     Hard,
@@ -62,29 +65,7 @@ pub enum Variant {
     Base,
 }
 
-impl Variant {
-    /// All three.
-    pub const ALL: [Variant; 3] = [Variant::Hard, Variant::Soft, Variant::Base];
-
-    /// Name.
-    pub fn name(self) -> &'static str {
-        match self {
-            Variant::Hard => "hard",
-            Variant::Soft => "soft",
-            Variant::Base => "base",
-        }
-    }
-}
-
-impl std::str::FromStr for Variant {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        Variant::ALL
-            .into_iter()
-            .find(|v| v.name() == s)
-            .ok_or_else(|| format!("unknown model `{s}` (expected hard, soft or base)"))
-    }
-}
+intervene_sim::named!(Variant, "model");
 
 /// The soft model's residual k: the paper's 23, 52, 78 for 2v2, 3v3, 5v5 (bottlenecks of 32, 64,
 /// 96); for other sizes the bottleneck of the nearest smaller paper size, and at least 16.

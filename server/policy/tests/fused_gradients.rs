@@ -2,6 +2,7 @@
 //! parameter gradients of a loss over logits, values and predicted concepts, the same IterNorm
 //! running statistics, for every variant, with one part and with two.
 
+use intervene_sim::Named;
 use burn::module::Module;
 use burn::optim::GradientsParams;
 use burn::tensor::{Device, Distribution, Tensor, TensorData};
@@ -183,7 +184,7 @@ fn check(variant: Variant, parts: usize) {
 
 #[test]
 fn fused_pass_matches_burn_for_hard_soft_and_base() {
-    for variant in Variant::ALL {
+    for &variant in Variant::all() {
         check(variant, 1);
     }
 }

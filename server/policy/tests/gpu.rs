@@ -3,6 +3,7 @@
 //! in training mode, and the same concept loss, within 1e-4 of the outputs' scale.
 #![cfg(feature = "gpu")]
 
+use intervene_sim::Named;
 use burn::module::Module;
 use burn::tensor::{Device, Distribution, Tensor, TensorData};
 use intervene_policy::loss::{concept_loss, LossLayout};
@@ -31,7 +32,7 @@ fn close(a: &[f32], b: &[f32], what: &str) {
 fn the_gpu_runs_the_policy_and_the_concept_loss_like_the_cpu() {
     let gpu = device::by_name("gpu").expect("a wgpu adapter (CI installs mesa-vulkan-drivers)");
     let cpu = device::cpu();
-    for variant in Variant::ALL {
+    for &variant in Variant::all() {
         for training in [false, true] {
             let (cpu_dev, gpu_dev) = if training {
                 (cpu.clone().autodiff(), gpu.clone().autodiff())

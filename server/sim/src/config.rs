@@ -10,7 +10,6 @@
 
 use serde::{Deserialize, Serialize};
 use std::fmt;
-use std::path::Path;
 
 /// The whole game configuration. Team sizes are not part of it: they are chosen per scenario.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -205,6 +204,8 @@ pub struct ObservationConfig {
 /// The frame of the per-defender observations (game.md section 6).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
+#[derive(strum::VariantArray, strum::IntoStaticStr)]
+#[strum(serialize_all = "snake_case")]
 pub enum ObservationFrame {
     /// Relative positions and velocities rotated into the defender's heading, relative headings
     /// as cos/sin (this project's first frame).
@@ -214,36 +215,7 @@ pub enum ObservationFrame {
     World,
 }
 
-impl ObservationFrame {
-    /// Both frames.
-    pub const ALL: [ObservationFrame; 2] = [ObservationFrame::Egocentric, ObservationFrame::World];
-
-    /// Command-line and config name.
-    pub fn name(self) -> &'static str {
-        match self {
-            ObservationFrame::Egocentric => "egocentric",
-            ObservationFrame::World => "world",
-        }
-    }
-}
-
-impl std::str::FromStr for ObservationFrame {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        Self::ALL
-            .into_iter()
-            .find(|f| f.name() == s)
-            .ok_or_else(|| {
-                format!("unknown observation frame `{s}` (expected egocentric or world)")
-            })
-    }
-}
-
-impl fmt::Display for ObservationFrame {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.name())
-    }
-}
+crate::named!(ObservationFrame, "observation frame");
 
 /// Continuous concept scaling.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -525,15 +497,6 @@ impl GameConfig {
         })?;
         config.validate()?;
         Ok(config)
-    }
-
-    /// Reads and parses a JSON config file (see [`GameConfig::from_json_str`]).
-    pub fn from_file(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|e| ConfigError {
-            field: String::new(),
-            message: format!("cannot read {}: {e}", path.display()),
-        })?;
-        Self::from_json_str(&text)
     }
 
     /// The config as pretty JSON, complete (every field), loadable by [`GameConfig::from_json_str`].

@@ -5,11 +5,11 @@
 use crate::env::Env;
 use crate::rng::Rng;
 use crate::types::{Action, Strategy};
-use std::fmt;
-use std::str::FromStr;
 
 /// Which reference defender.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+#[derive(strum::VariantArray, strum::IntoStaticStr)]
+#[strum(serialize_all = "kebab-case")]
 pub enum DefenderKind {
     /// Never acts.
     Noop,
@@ -22,43 +22,7 @@ pub enum DefenderKind {
     Heuristic,
 }
 
-impl DefenderKind {
-    /// Every reference defender.
-    pub const ALL: [DefenderKind; 4] = [
-        DefenderKind::Noop,
-        DefenderKind::Random,
-        DefenderKind::SpinTag,
-        DefenderKind::Heuristic,
-    ];
-
-    /// Command-line name.
-    pub fn name(self) -> &'static str {
-        match self {
-            DefenderKind::Noop => "noop",
-            DefenderKind::Random => "random",
-            DefenderKind::SpinTag => "spin-tag",
-            DefenderKind::Heuristic => "heuristic",
-        }
-    }
-}
-
-impl FromStr for DefenderKind {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        Self::ALL
-            .into_iter()
-            .find(|k| k.name() == s)
-            .ok_or_else(|| {
-                format!("unknown defender `{s}` (expected noop, random, spin-tag or heuristic)")
-            })
-    }
-}
-
-impl fmt::Display for DefenderKind {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.name())
-    }
-}
+crate::named!(DefenderKind, "defender");
 
 /// The heuristic's knobs.
 #[derive(Clone, Copy, Debug, PartialEq)]

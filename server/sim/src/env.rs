@@ -23,6 +23,7 @@
 use crate::attackers::{AttackerScript, Threats, DRAWS_PER_STEP};
 use crate::concepts::{Concept, ConceptValues};
 use crate::config::{ConfigError, GameConfig, ObservationFrame};
+use crate::named::Named;
 use crate::rng::{derive_seed, Rng};
 use crate::types::{Action, Outcome, Strategy, StrategyChoice, TagEvent, Teams};
 use serde::Serialize;
@@ -215,7 +216,7 @@ impl Env {
         self.attacker_rng = Rng::new(derive_seed(seed, 1));
         self.noise_rng = Rng::new(derive_seed(seed, 2));
         self.strategy = match self.choice {
-            StrategyChoice::Sampled => Strategy::ALL[spawn_rng.below(3)],
+            StrategyChoice::Sampled => Strategy::all()[spawn_rng.below(Strategy::all().len())],
             StrategyChoice::Fixed(s) => s,
         };
         self.steps = 0;

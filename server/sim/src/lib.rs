@@ -17,14 +17,19 @@ pub mod concepts;
 pub mod config;
 pub mod defenders;
 pub mod env;
+pub mod named;
 pub mod rng;
 pub mod stats;
 pub mod types;
 
 pub use batch::BatchEnv;
 pub use concepts::{
-    Concept, ConceptGroup, ConceptKind, ConceptSchema, ConceptValues, OracleMode, OracleTolerance,
+    Choice, Concept, ConceptError, ConceptGroup, ConceptKind, ConceptSchema, ConceptValue,
+    ConceptValues, OracleMode, OracleTolerance,
 };
 pub use config::{ConfigError, GameConfig, ObservationFrame};
 pub use env::{Body, Env, RewardTerms, OBS_PER_AGENT};
+pub use named::Named;
+// The derives `named!` relies on, for the crates that name their own enums.
+pub use strum;
 pub use types::{Action, Outcome, Strategy, StrategyChoice, TagEvent, Teams};

@@ -1,6 +1,7 @@
 //! Statistics of episode outcomes: win rates with Wilson score intervals.
 
 /// A proportion with its 95% Wilson score interval.
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
 pub struct Proportion {
     /// Successes.

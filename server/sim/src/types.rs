@@ -1,5 +1,6 @@
 //! The small shared vocabulary of the game: actions, attacker strategies, team sizes, outcomes.
 
+use crate::named::Named;
 use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::str::FromStr;
@@ -61,8 +62,11 @@ impl Action {
 }
 
 /// The attacking team's strategy, sampled per episode (paper Section 5.1).
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
+#[derive(strum::VariantArray, strum::IntoStaticStr)]
+#[strum(serialize_all = "snake_case")]
 pub enum Strategy {
     /// Sweep along the left side (x < 0) towards the fort.
     Left = 0,
@@ -73,35 +77,13 @@ pub enum Strategy {
 }
 
 impl Strategy {
-    /// Every strategy, in concept-node order.
-    pub const ALL: [Strategy; 3] = [Strategy::Left, Strategy::Right, Strategy::Random];
-
-    /// Index in [`Strategy::ALL`] (the Strategy concept's node).
+    /// Index in `Strategy::all()` (the Strategy concept's node).
     pub fn index(self) -> usize {
         self as usize
     }
-
-    /// Display name.
-    pub fn name(self) -> &'static str {
-        ["left", "right", "random"][self as usize]
-    }
 }
 
-impl FromStr for Strategy {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        Strategy::ALL
-            .into_iter()
-            .find(|x| x.name() == s)
-            .ok_or_else(|| format!("unknown strategy `{s}` (expected left, right or random)"))
-    }
-}
-
-impl fmt::Display for Strategy {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.name())
-    }
-}
+crate::named!(Strategy, "strategy");
 
 /// How the attackers' strategy is chosen at each reset.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, Default)]
@@ -112,6 +94,13 @@ pub enum StrategyChoice {
     Sampled,
     /// Always this one.
     Fixed(Strategy),
+}
+
+impl StrategyChoice {
+    /// Every choice: `sampled`, then each strategy fixed.
+    pub fn all() -> impl Iterator<Item = StrategyChoice> {
+        std::iter::once(Self::Sampled).chain(Strategy::all().iter().copied().map(Self::Fixed))
+    }
 }
 
 impl FromStr for StrategyChoice {
@@ -220,6 +209,7 @@ impl Outcome {
 }
 
 /// What an agent's tag did this step.
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum TagEvent {

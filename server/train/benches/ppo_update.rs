@@ -16,6 +16,7 @@
 //! to skip the PyTorch reference, `-- --torch-threads N` to give PyTorch N threads;
 //! `INTERVENE_PYTHON` names another Python).
 
+use intervene_sim::Named;
 use intervene_policy::{ConceptPolicy, ModelConfig, Variant};
 use intervene_sim::{GameConfig, Teams};
 use intervene_train::{Ppo, TrainConfig, UpdatePath};
@@ -35,7 +36,7 @@ fn main() {
         .and_then(|i| args.get(i + 1))
     {
         Some(v) => vec![v.parse().unwrap()],
-        None => Variant::ALL.to_vec(),
+        None => Variant::all().to_vec(),
     };
     let torch_threads: usize = args
         .iter()
@@ -97,7 +98,7 @@ fn main() {
             let model = ModelConfig::variant(variant, 7 * teams.total(), teams.attackers);
             let mut cfg = TrainConfig::new(teams, GameConfig::sim(), model.clone());
             // One epoch over the batch: update time per minibatch is total update time / minibatches.
-            cfg.epochs = 1;
+            cfg.update_epochs = 1;
             cfg.update = path;
             cfg.update_threads = threads;
             let policy = ConceptPolicy::init(model, &device);
@@ -116,7 +117,7 @@ fn main() {
             let minibatches = (per_iteration_minibatches as u64 * iters) as f64;
             let per_update = update_s / minibatches;
             // What `intervene train` gets with its default 5 epochs: one rollout, five passes.
-            let epochs = TrainConfig::new(teams, GameConfig::sim(), cfg.model.clone()).epochs;
+            let epochs = TrainConfig::new(teams, GameConfig::sim(), cfg.model.clone()).update_epochs;
             let iteration_sps = samples / (rollout_s + epochs as f64 * update_s);
             let label = match (path, device_name) {
                 (UpdatePath::Autodiff, "cpu") => "autodiff".to_string(),

@@ -35,22 +35,26 @@ pub struct TrainConfig {
     pub seq_len: usize,
     /// Sequences per minibatch.
     pub minibatch_seqs: usize,
-    /// Passes over each batch.
-    pub epochs: usize,
+    /// Passes over each batch (CleanRL's `update_epochs`).
+    #[serde(alias = "epochs")]
+    pub update_epochs: usize,
     /// Learning rate `[start, end]`.
     pub lr: [f64; 2],
-    /// Entropy coefficient `[start, end]`.
-    pub entropy_coef: [f64; 2],
+    /// Entropy coefficient `[start, end]` (CleanRL's `ent_coef`, scheduled).
+    #[serde(alias = "entropy_coef")]
+    pub ent_coef: [f64; 2],
     /// Discount.
     pub gamma: f32,
     /// GAE lambda.
     pub gae_lambda: f32,
-    /// PPO ratio clip.
-    pub clip: f64,
+    /// PPO ratio clip (CleanRL's `clip_coef`).
+    #[serde(alias = "clip")]
+    pub clip_coef: f64,
     /// Value clip (normalised units).
     pub value_clip: f64,
-    /// Value loss coefficient.
-    pub value_coef: f64,
+    /// Value loss coefficient (CleanRL's `vf_coef`).
+    #[serde(alias = "value_coef")]
+    pub vf_coef: f64,
     /// Huber delta of the value loss.
     pub huber_delta: f64,
     /// Global gradient-norm clip.
@@ -86,6 +90,8 @@ pub struct TrainConfig {
 /// How [`TrainConfig::update`] computes gradients.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
+#[derive(strum::VariantArray, strum::IntoStaticStr)]
+#[strum(serialize_all = "snake_case")]
 pub enum UpdatePath {
     /// The fused CPU pass.
     #[default]
@@ -94,37 +100,35 @@ pub enum UpdatePath {
     Autodiff,
 }
 
-impl std::fmt::Display for UpdatePath {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(match self {
-            UpdatePath::Fused => "fused",
-            UpdatePath::Autodiff => "autodiff",
-        })
-    }
-}
-
-impl std::str::FromStr for UpdatePath {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "fused" => Ok(UpdatePath::Fused),
-            "autodiff" => Ok(UpdatePath::Autodiff),
-            other => Err(format!(
-                "unknown update `{other}` (expected fused or autodiff)"
-            )),
-        }
-    }
-}
+intervene_sim::named!(UpdatePath, "update");
 
 /// Both cores of the 2-core machine this project is sized for.
 fn default_update_threads() -> usize {
     2
 }
 
+/// Fields renamed to CleanRL's names, by their old names (still read, through serde aliases).
+const RENAMED_FIELDS: [(&str, &str); 4] = [
+    ("epochs", "update_epochs"),
+    ("entropy_coef", "ent_coef"),
+    ("clip", "clip_coef"),
+    ("value_coef", "vf_coef"),
+];
+
 /// Most threads the fused update accepts.
 pub const MAX_UPDATE_THREADS: usize = 64;
 
 impl TrainConfig {
+    /// A field's current name: `update_epochs` for `epochs`, and so on for the fields renamed
+    /// to CleanRL's names; any other name as it is. For patching a serialized config with a
+    /// partial one, which may use either name.
+    pub fn canonical_field(name: &str) -> &str {
+        RENAMED_FIELDS
+            .iter()
+            .find(|(old, _)| *old == name)
+            .map_or(name, |(_, new)| new)
+    }
+
     /// The defaults for a model on a game.
     pub fn new(teams: Teams, game: GameConfig, model: ModelConfig) -> Self {
         Self {
@@ -137,14 +141,14 @@ impl TrainConfig {
             batch_steps: 10_240,
             seq_len: 50,
             minibatch_seqs: 32,
-            epochs: 5,
+            update_epochs: 5,
             lr: [1e-3, 1e-4],
-            entropy_coef: [0.1, 0.01],
+            ent_coef: [0.1, 0.01],
             gamma: 0.99,
             gae_lambda: 0.95,
-            clip: 0.2,
+            clip_coef: 0.2,
             value_clip: 0.2,
-            value_coef: 1.0,
+            vf_coef: 1.0,
             huber_delta: 10.0,
             max_grad_norm: 10.0,
             concept_coef: 10.0,
@@ -204,7 +208,7 @@ impl TrainConfig {
             ("batch_steps", self.batch_steps),
             ("seq_len", self.seq_len),
             ("minibatch_seqs", self.minibatch_seqs),
-            ("epochs", self.epochs),
+            ("update_epochs", self.update_epochs),
         ];
         if let Some((name, _)) = positive.iter().find(|(_, v)| *v == 0) {
             return Err(format!("{name} must be at least 1"));
@@ -221,12 +225,12 @@ impl TrainConfig {
         if self.lr.iter().any(|&x| !(x > 0.0 && x.is_finite())) {
             return Err("lr must be positive".into());
         }
-        if self.clip <= 0.0
+        if self.clip_coef <= 0.0
             || self.value_clip <= 0.0
             || self.max_grad_norm <= 0.0
             || self.huber_delta <= 0.0
         {
-            return Err("clip, value_clip, max_grad_norm and huber_delta must be positive".into());
+            return Err("clip_coef, value_clip, max_grad_norm and huber_delta must be positive".into());
         }
         Ok(())
     }

@@ -4,14 +4,19 @@
 //! every step), and the concept errors (1 - accuracy for Range, Strategy, Target; MSE for
 //! Orientation, Position; tagged agents' constants left out), all split by attacker strategy.
 
-use intervene_policy::agent::{Oracle, PolicyAgent, Sampling};
+use intervene_policy::agent::{play_episodes, Budget, Oracle, Sampling};
 use intervene_policy::loss::ConceptErrors;
 use intervene_policy::ConceptPolicy;
 use intervene_sim::rng::derive_seed;
 use intervene_sim::stats::Proportion;
-use intervene_sim::{Concept, Env, GameConfig, OracleMode, Strategy, StrategyChoice, Teams};
+use intervene_sim::{
+    Concept, Env, GameConfig, OracleMode, OracleTolerance, Strategy, StrategyChoice, Teams,
+};
 use serde::Serialize;
 use std::collections::BTreeMap;
+
+/// Episodes played at once, one batched forward pass for all their defenders per step.
+pub const EVAL_LANES: usize = 32;
 
 /// What to evaluate on.
 #[derive(Clone, Debug)]
@@ -32,6 +37,8 @@ pub struct EvalSpec {
     pub oracle_mode: OracleMode,
     /// Sampled or greedy actions.
     pub sampling: Sampling,
+    /// At most this many oracle groups per defender and step (none: every watched group).
+    pub budget: Option<Budget>,
 }
 
 /// Results of one evaluation.
@@ -56,6 +63,10 @@ pub struct EvalReport {
     pub concept_errors: BTreeMap<Concept, f64>,
     /// Concept errors per attacker strategy.
     pub concept_errors_by_strategy: BTreeMap<Strategy, BTreeMap<Concept, f64>>,
+    /// Per concept, the fraction of its groups (over defender steps where the truth is
+    /// informative) that the corrective oracle would count as mispredicted: the argmax differs,
+    /// or a continuous value is off by more than [`OracleTolerance`].
+    pub miss_rates: BTreeMap<Concept, f64>,
     /// Whether each episode was won, in seed order (for paired tests).
     pub wins: Vec<bool>,
 }
@@ -66,7 +77,7 @@ pub fn evaluate(
     spec: &EvalSpec,
     device: &burn::tensor::Device,
 ) -> anyhow::Result<EvalReport> {
-    let mut env = Env::new(spec.game.clone(), spec.teams, spec.strategy)?;
+    let env = Env::new(spec.game.clone(), spec.teams, spec.strategy)?;
     anyhow::ensure!(
         policy.config.n_opponents == spec.teams.attackers
             && policy.config.obs_len == env.observation_len(),
@@ -78,8 +89,11 @@ pub fn evaluate(
     let nd = spec.teams.defenders;
     let schema = policy.schema().clone();
     let j = schema.len();
-    let mut agent = PolicyAgent::new(policy, nd, device);
-    let oracle = Oracle::new(&spec.oracle, spec.oracle_mode);
+    let mut oracle = Oracle::new(&spec.oracle, spec.oracle_mode);
+    oracle.budget = spec.budget.clone();
+    let tolerance = OracleTolerance::default();
+    let mut misses: BTreeMap<Concept, (u64, u64)> = BTreeMap::new();
+    let mut row_mask = vec![0.0f32; j];
     let intervene = oracle.acts_on(&schema);
     // The first node of every group the oracle watches: forced there means the group was replaced.
     let watched: Vec<usize> = schema
@@ -93,38 +107,59 @@ pub fn evaluate(
     let mut by_strategy: BTreeMap<Strategy, (u64, u64)> = BTreeMap::new();
     let mut errors = ConceptErrors::default();
     let mut errors_by: BTreeMap<Strategy, ConceptErrors> = BTreeMap::new();
+    let seeds: Vec<u64> = (0..spec.episodes).map(|k| derive_seed(spec.seed, k)).collect();
+    let mut strategy_of = vec![Strategy::Left; seeds.len()];
     let mut steps = 0u64;
-    for ep in 0..spec.episodes {
-        let seed = derive_seed(spec.seed, ep);
-        let outcome = agent.play_episode_with_oracle(
-            &mut env,
-            seed,
-            spec.sampling,
-            intervene.then_some(&oracle),
-            |_| None,
-            |env, step| {
-                errors.add(&schema, &step.predicted, &step.oracle, &step.valid);
-                errors_by.entry(env.strategy()).or_default().add(
-                    &schema,
-                    &step.predicted,
-                    &step.oracle,
-                    &step.valid,
+    let outcomes = play_episodes(
+        policy,
+        &env,
+        EVAL_LANES,
+        &seeds,
+        spec.sampling,
+        intervene.then_some(&oracle),
+        None,
+        device,
+        |k, env, step| {
+            steps += 1;
+            strategy_of[k] = env.strategy();
+            errors.add(&schema, &step.predicted, &step.oracle, &step.valid);
+            errors_by.entry(env.strategy()).or_default().add(
+                &schema,
+                &step.predicted,
+                &step.oracle,
+                &step.valid,
+            );
+            for d in 0..nd {
+                let span = d * j..(d + 1) * j;
+                schema.oracle_mask(
+                    OracleMode::Corrective,
+                    &schema.concepts,
+                    tolerance,
+                    &step.predicted[span.clone()],
+                    &step.oracle[span.clone()],
+                    &mut row_mask,
                 );
-                if intervene {
-                    for d in 0..nd {
-                        replaced += watched
-                            .iter()
-                            .filter(|&&o| step.forced[d * j + o] != 0.0)
-                            .count() as u64;
-                    }
-                    watched_total += (nd * watched.len()) as u64;
+                for g in schema.groups.iter().filter(|g| step.valid[d * j + g.offset] != 0.0) {
+                    let e = misses.entry(g.concept).or_default();
+                    e.0 += (row_mask[g.offset] != 0.0) as u64;
+                    e.1 += 1;
                 }
-            },
-        );
-        steps += env.steps() as u64;
+            }
+            if intervene {
+                for d in 0..nd {
+                    replaced += watched
+                        .iter()
+                        .filter(|&&o| step.forced[d * j + o] != 0.0)
+                        .count() as u64;
+                }
+                watched_total += (nd * watched.len()) as u64;
+            }
+        },
+    );
+    for (outcome, strategy) in outcomes.iter().zip(&strategy_of) {
         let win = outcome.defenders_win();
         wins.push(win);
-        let e = by_strategy.entry(env.strategy()).or_default();
+        let e = by_strategy.entry(*strategy).or_default();
         e.0 += 1;
         e.1 += win as u64;
     }
@@ -142,6 +177,10 @@ pub fn evaluate(
         mean_length: steps as f64 / spec.episodes.max(1) as f64,
         concept_errors: errors.means(),
         concept_errors_by_strategy: errors_by.into_iter().map(|(s, e)| (s, e.means())).collect(),
+        miss_rates: misses
+            .into_iter()
+            .map(|(c, (m, n))| (c, m as f64 / n.max(1) as f64))
+            .collect(),
         wins,
     })
 }

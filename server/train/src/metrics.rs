@@ -47,8 +47,9 @@ pub struct IterationMetrics {
     pub ratio_start: f64,
     /// Learning rate used.
     pub learning_rate: f64,
-    /// Entropy coefficient used.
-    pub entropy_coef: f64,
+    /// Entropy coefficient used (CleanRL's `ent_coef`).
+    #[serde(alias = "entropy_coef")]
+    pub ent_coef: f64,
     /// Concept errors of the rollout's predictions (1 - accuracy, or MSE), by concept name.
     pub concept_errors: BTreeMap<String, f64>,
     /// Samples per second over the iteration.

@@ -9,7 +9,7 @@
 //! - GAE with lambda, advantages normalised over the batch's alive steps, the clipped surrogate,
 //!   the clipped Huber value loss on ValueNorm-normalised returns, dead-agent masking of the policy
 //!   and entropy terms (MAPPO `r_mappo.py`, `valuenorm.py`, `use_policy_active_masks`);
-//! - loss = policy - entropy_coef * entropy + value_coef * value + concept_coef * concept, one
+//! - loss = policy - ent_coef * entropy + vf_coef * value + concept_coef * concept, one
 //!   global gradient-norm clip, Adam (CleanRL core details);
 //! - the debug metrics approx_kl (the k3 estimator), old_approx_kl, clipfrac and explained
 //!   variance (CleanRL `ppo.md`).
@@ -18,6 +18,7 @@
 //! statistics), the loss in training mode (batch statistics). The mean importance ratio of the
 //! first minibatch of every update is logged as `ratio_start`; it should be close to 1.
 
+use intervene_sim::Named;
 use crate::config::{TrainConfig, UpdatePath};
 use crate::gae::gae;
 pub use crate::ppo_loss::MinibatchFigures;
@@ -293,7 +294,7 @@ impl Ppo {
         let mut sums = MinibatchFigures::default();
         let mut count = 0usize;
         let mut first_ratio = None;
-        for _epoch in 0..self.config.epochs {
+        for _epoch in 0..self.config.update_epochs {
             for i in (1..order.len()).rev() {
                 order.swap(i, self.rng.below(i + 1));
             }
@@ -328,8 +329,8 @@ impl Ppo {
             .iter()
             .map(|&v| self.value_norm.denormalize(v))
             .collect();
-        let mut adv = vec![0.0f32; n];
-        let mut ret = vec![0.0f32; n];
+        let mut advantages = vec![0.0f32; n];
+        let mut returns = vec![0.0f32; n];
         for r in 0..rows {
             let s = r * seq..(r + 1) * seq;
             let last = self.value_norm.denormalize(b.last_values[r]);
@@ -340,41 +341,41 @@ impl Ppo {
                 last,
                 cfg.gamma,
                 cfg.gae_lambda,
-                &mut adv[s.clone()],
-                &mut ret[s],
+                &mut advantages[s.clone()],
+                &mut returns[s],
             );
         }
-        m.explained_variance = explained_variance(&raw_values, &ret);
-        self.value_norm.update(&ret);
-        let targets: Vec<f32> = ret.iter().map(|&x| self.value_norm.normalize(x)).collect();
+        m.explained_variance = explained_variance(&raw_values, &returns);
+        self.value_norm.update(&returns);
+        let targets: Vec<f32> = returns.iter().map(|&x| self.value_norm.normalize(x)).collect();
         // Advantages normalised over alive steps.
         let alive_n = b.alive.iter().sum::<f32>().max(1.0);
-        let mean = adv.iter().zip(&b.alive).map(|(a, m)| a * m).sum::<f32>() / alive_n;
-        let var = adv
+        let mean = advantages.iter().zip(&b.alive).map(|(a, m)| a * m).sum::<f32>() / alive_n;
+        let var = advantages
             .iter()
             .zip(&b.alive)
             .map(|(a, m)| m * (a - mean) * (a - mean))
             .sum::<f32>()
             / alive_n;
         let std = var.sqrt() + 1e-5;
-        let adv: Vec<f32> = adv.iter().map(|a| (a - mean) / std).collect();
+        let advantages: Vec<f32> = advantages.iter().map(|a| (a - mean) / std).collect();
 
         let lr = TrainConfig::schedule(cfg.lr, self.global_step, cfg.schedule_steps);
         let ent_coef =
-            TrainConfig::schedule(cfg.entropy_coef, self.global_step, cfg.schedule_steps);
+            TrainConfig::schedule(cfg.ent_coef, self.global_step, cfg.schedule_steps);
         m.learning_rate = lr;
-        m.entropy_coef = ent_coef;
+        m.ent_coef = ent_coef;
         let coefficients = LossCoefficients {
-            clip: cfg.clip as f32,
+            clip_coef: cfg.clip_coef as f32,
             value_clip: cfg.value_clip as f32,
             huber_delta: cfg.huber_delta as f32,
-            entropy: ent_coef as f32,
-            value: cfg.value_coef as f32,
-            concept: cfg.concept_coef as f32,
+            ent_coef: ent_coef as f32,
+            vf_coef: cfg.vf_coef as f32,
+            concept_coef: cfg.concept_coef as f32,
             focal_gamma: cfg.focal_gamma as f32,
         };
         Prepared {
-            advantage: adv,
+            advantages,
             targets,
             coefficients,
             lr,
@@ -408,7 +409,7 @@ impl Ppo {
             cell: gather_rows(&b.init_cell, chunk, hidden),
             actions,
             old_logp: gather(&b.logp, 1),
-            advantage: gather(&prepared.advantage, 1),
+            advantages: gather(&prepared.advantages, 1),
             target: gather(&prepared.targets, 1),
             old_value: gather(&b.values, 1),
             alive: gather(&b.alive, 1),
@@ -466,7 +467,7 @@ impl Ppo {
 
 /// A rollout batch's advantages and value targets, and the scheduled coefficients.
 struct Prepared {
-    advantage: Vec<f32>,
+    advantages: Vec<f32>,
     targets: Vec<f32>,
     coefficients: LossCoefficients,
     lr: f64,
@@ -483,7 +484,7 @@ struct MinibatchData {
     cell: Vec<f32>,
     actions: Vec<i64>,
     old_logp: Vec<f32>,
-    advantage: Vec<f32>,
+    advantages: Vec<f32>,
     target: Vec<f32>,
     old_value: Vec<f32>,
     alive: Vec<f32>,
@@ -534,7 +535,7 @@ impl Ppo {
             &LossTargets {
                 actions: &mb.actions,
                 old_logp: &mb.old_logp,
-                advantage: &mb.advantage,
+                advantages: &mb.advantages,
                 target: &mb.target,
                 old_value: &mb.old_value,
                 alive: &mb.alive,
@@ -573,20 +574,20 @@ impl Ppo {
         let actions =
             Tensor::<2, Int>::from_data(TensorData::new(mb.actions.clone(), [rows_mb, 1]), &dev);
         let old_logp = t1(&mb.old_logp);
-        let advantage = t1(&mb.advantage);
+        let advantages = t1(&mb.advantages);
         let target = t1(&mb.target);
         let old_value = t1(&mb.old_value);
         let mask = t1(&mb.alive);
         let mask_sum = mask.clone().sum().add_scalar(1e-8);
-        let (clip, value_clip, delta) = (k.clip as f64, k.value_clip as f64, k.huber_delta as f64);
+        let (clip, value_clip, delta) = (k.clip_coef as f64, k.value_clip as f64, k.huber_delta as f64);
 
         let out = self.policy.forward(obs, starts, state, None);
         let logp_all = log_softmax(out.logits, 1);
         let logp = logp_all.clone().gather(1, actions);
         let log_ratio = logp.sub(old_logp);
         let ratio = log_ratio.clone().exp();
-        let surr1 = ratio.clone().mul(advantage.clone());
-        let surr2 = ratio.clone().clamp(1.0 - clip, 1.0 + clip).mul(advantage);
+        let surr1 = ratio.clone().mul(advantages.clone());
+        let surr2 = ratio.clone().clamp(1.0 - clip, 1.0 + clip).mul(advantages);
         let policy_loss = surr1
             .min_pair(surr2)
             .mul(mask.clone())
@@ -627,9 +628,9 @@ impl Ppo {
         };
         let loss = policy_loss
             .clone()
-            .sub(entropy.clone().mul_scalar(k.entropy as f64))
-            .add(value_loss.clone().mul_scalar(k.value as f64))
-            .add(concept.clone().mul_scalar(k.concept as f64));
+            .sub(entropy.clone().mul_scalar(k.ent_coef as f64))
+            .add(value_loss.clone().mul_scalar(k.vf_coef as f64))
+            .add(concept.clone().mul_scalar(k.concept_coef as f64));
         let grads = GradientsParams::from_grads(loss.backward(), &self.policy.net);
 
         // Debug figures, off the graph.

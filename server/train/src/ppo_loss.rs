@@ -5,7 +5,7 @@
 //! CleanRL `ppo.md`, the paper's concept loss of appendix B): the clipped surrogate and the entropy
 //! averaged over alive steps, the clipped Huber value loss averaged over all steps, the focal and
 //! squared concept loss summed over valid nodes and averaged over steps, and
-//! loss = policy - entropy_coef * entropy + value_coef * value + concept_coef * concept.
+//! loss = policy - ent_coef * entropy + vf_coef * value + concept_coef * concept.
 //! `tests/fused_update.rs` checks it against the burn graph, gradients included.
 
 use intervene_sim::Action;
@@ -14,17 +14,17 @@ use intervene_sim::Action;
 #[derive(Clone, Copy, Debug)]
 pub struct LossCoefficients {
     /// PPO ratio clip.
-    pub clip: f32,
+    pub clip_coef: f32,
     /// Value clip (normalised units).
     pub value_clip: f32,
     /// Huber delta.
     pub huber_delta: f32,
     /// Entropy coefficient (scheduled).
-    pub entropy: f32,
+    pub ent_coef: f32,
     /// Value loss coefficient.
-    pub value: f32,
+    pub vf_coef: f32,
     /// Concept loss coefficient.
-    pub concept: f32,
+    pub concept_coef: f32,
     /// Focal loss gamma.
     pub focal_gamma: f32,
 }
@@ -37,7 +37,7 @@ pub struct LossTargets<'a> {
     /// Their log-probabilities at the rollout.
     pub old_logp: &'a [f32],
     /// Normalised advantages.
-    pub advantage: &'a [f32],
+    pub advantages: &'a [f32],
     /// Normalised value targets.
     pub target: &'a [f32],
     /// Value estimates at the rollout.
@@ -161,10 +161,10 @@ pub fn ppo_loss(
         let m = t.alive[r] / mask_sum;
         let log_ratio = logp[action] - t.old_logp[r];
         let ratio = log_ratio.exp();
-        let adv = t.advantage[r];
+        let adv = t.advantages[r];
         let surr1 = ratio * adv;
-        let inside = ratio > 1.0 - k.clip && ratio < 1.0 + k.clip;
-        let surr2 = ratio.clamp(1.0 - k.clip, 1.0 + k.clip) * adv;
+        let inside = ratio > 1.0 - k.clip_coef && ratio < 1.0 + k.clip_coef;
+        let surr2 = ratio.clamp(1.0 - k.clip_coef, 1.0 + k.clip_coef) * adv;
         policy -= (surr1.min(surr2) * m) as f64;
         // d(-min(surr1, surr2) m)/d logp_a
         let d_surr = if surr1 <= surr2 || inside { adv } else { 0.0 };
@@ -174,12 +174,12 @@ pub fn ppo_loss(
         let dz = &mut out.d_logits[r * a_n..(r + 1) * a_n];
         for i in 0..a_n {
             let onehot = (i == action) as u8 as f32;
-            // -entropy_coef * m * dH/dz_i, with dH/dz_i = -p_i (log p_i + H)
-            dz[i] = d_logp_a * (onehot - p[i]) + k.entropy * m * p[i] * (logp[i] + h);
+            // -ent_coef * m * dH/dz_i, with dH/dz_i = -p_i (log p_i + H)
+            dz[i] = d_logp_a * (onehot - p[i]) + k.ent_coef * m * p[i] * (logp[i] + h);
         }
         kl += ((ratio - 1.0 - log_ratio) * m) as f64;
         old_kl += (-log_ratio * m) as f64;
-        clipped += (((ratio - 1.0).abs() > k.clip) as u8 as f32 * m) as f64;
+        clipped += (((ratio - 1.0).abs() > k.clip_coef) as u8 as f32 * m) as f64;
         ratios += (ratio * m) as f64;
 
         // Value: max of the plain and the clipped Huber loss, averaged over all rows.
@@ -194,7 +194,7 @@ pub fn ppo_loss(
             (h2, if inside_v { -g2 } else { 0.0 })
         };
         value_loss += hv as f64;
-        out.d_value[r] = k.value * dv / rows as f32;
+        out.d_value[r] = k.vf_coef * dv / rows as f32;
 
         // Concepts: focal on discrete nodes, squared error on continuous ones, valid nodes only.
         for c in 0..j {
@@ -218,7 +218,7 @@ pub fn ppo_loss(
                 ((pc - o) * (pc - o), 2.0 * (pc - o))
             };
             concept += (loss * valid) as f64;
-            out.d_predicted[r * j + c] = k.concept * grad * valid / rows as f32;
+            out.d_predicted[r * j + c] = k.concept_coef * grad * valid / rows as f32;
         }
     }
     let n = rows.max(1) as f64;

@@ -175,6 +175,7 @@ fn selection_spec(cfg: &TrainConfig) -> Result<EvalSpec> {
         oracle: Vec::new(),
         oracle_mode: Default::default(),
         sampling: Sampling::Sample,
+        budget: None,
     })
 }
 

@@ -3,6 +3,7 @@
 //! agree between the fused pass and burn's graph, for each variant and thread count; and a fused
 //! run is deterministic given its seed and thread count.
 
+use intervene_sim::Named;
 use burn::tensor::Device;
 use intervene_policy::fused::Params;
 use intervene_policy::{ConceptPolicy, ModelConfig, Variant};
@@ -18,7 +19,7 @@ fn config(variant: Variant, threads: usize) -> TrainConfig {
     c.batch_steps = 640;
     c.seq_len = 20;
     c.minibatch_seqs = 8;
-    c.epochs = 2;
+    c.update_epochs = 2;
     c.update_threads = threads;
     c
 }

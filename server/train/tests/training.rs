@@ -35,7 +35,7 @@ fn tiny(variant: Variant) -> TrainConfig {
     c.batch_steps = 1280;
     c.seq_len = 20;
     c.minibatch_seqs = 8;
-    c.epochs = 2;
+    c.update_epochs = 2;
     c.eval_every = 2;
     c.eval_episodes = 4;
     c.checkpoint_every = 2;
@@ -234,6 +234,7 @@ fn evaluation_is_repeatable_and_splits_by_strategy() {
         oracle: vec![],
         oracle_mode: Default::default(),
         sampling: Sampling::Sample,
+        budget: None,
     };
     let a = evaluate(&policy, &spec, &dev).unwrap();
     let b = evaluate(&policy, &spec, &dev).unwrap();

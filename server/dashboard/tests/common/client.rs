@@ -1,5 +1,8 @@
-//! A WebSocket client that speaks the dashboard protocol as JSON values: used by the integration
-//! tests and the load benchmark, and usable from scripts.
+//! A WebSocket client that speaks the dashboard protocol as JSON values, and a bare HTTP client:
+//! shared by the integration tests and the load benchmark (each includes this file with
+//! `#[path]`; it is not part of the library).
+
+#![allow(dead_code)]
 
 use anyhow::{anyhow, bail, Context, Result};
 use futures_util::{SinkExt, StreamExt};
