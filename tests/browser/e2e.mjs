@@ -354,7 +354,7 @@ async function main() {
   });
 
   await check('a refused message shows a dismissable error toast and the page goes on', async () => {
-    await page.evaluate(() => window.intervene.state.ws.send('{"type":"explode"}'));
+    await page.evaluate(() => window.intervene.socket.ws.send('{"type":"explode"}'));
     await waitFor(page, 'a bad_message toast', () => !!document.querySelector('[data-testid=toast][data-code=bad_message]'), null, snapshot);
     await page.click('[data-testid=toast][data-code=bad_message] .toast-close');
     await waitFor(page, 'the toast to go', () => !document.querySelector('[data-testid=toast][data-code=bad_message]'), null, snapshot);

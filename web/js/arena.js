@@ -171,8 +171,9 @@ export class ArenaView {
       ctx.stroke();
     }
 
-    // Each defender's applied Target, as a dashed line to that attacker.
-    const targetGroup = this.schema && this.schema.groups.find((g) => g.concept === 'target');
+    // Each defender's applied choice of every group whose choices designate an opponent (the
+    // schema's `choice.opponent`: Target's), as a dashed line to that attacker.
+    const targetGroup = this.schema && this.schema.groups.find((g) => g.choices.length > 0 && g.choices.every((c) => c.opponent !== null && c.opponent !== undefined));
     const attackers = agents.filter((a) => a.team === 'attacker');
     if (targetGroup) {
       ctx.setLineDash([4, 5]);
@@ -180,8 +181,8 @@ export class ArenaView {
         const me = agents.find((a) => a.team === 'defender' && a.index === d.index);
         if (!me || !me.alive) continue;
         const nodes = d.applied.slice(targetGroup.offset, targetGroup.offset + targetGroup.len);
-        const j = argmax(nodes);
-        const tgt = attackers.find((a) => a.index === j);
+        const choice = targetGroup.choices[argmax(nodes)];
+        const tgt = choice && attackers.find((a) => a.index === choice.opponent);
         if (!tgt || !tgt.alive) continue;
         ctx.strokeStyle = COLORS.target;
         ctx.lineWidth = 1.2;

@@ -1,6 +1,10 @@
-// Batch comparison: progress and the two win rates with their 95% intervals and Fisher's p.
+// Batch comparison: the "Compare N episodes" control and its "Run batch" button, the progress
+// bar, and the result (the two win rates with their 95% intervals and Fisher's p).
+//
+//   new BatchPanel({ store, send, notify });
 
-import { h, clear, fmt, setText } from './dom.js';
+import * as P from './protocol.js';
+import { $, h, clear, fmt, setText } from './dom.js';
 
 export function renderBatchProgress(el, { done, total }) {
   el.classList.remove('hidden');
@@ -51,4 +55,54 @@ export function renderBatchResult(el, r) {
       h('span', { class: 'muted' }, `${r.episodes} episodes per arm, seed ${r.seed_exact ?? r.seed}.`),
     ),
   );
+}
+
+export class BatchPanel {
+  /**
+   * @param {object} o
+   * @param {import('./store.js').Store} o.store
+   * @param {(build: object | (() => object)) => boolean} o.send
+   * @param {(code: string, message: string, opts?: object) => void} o.notify
+   */
+  constructor({ store, send, notify }) {
+    this.store = store;
+    this.send = send;
+    this.notify = notify;
+    this.episodes = $('batch-episodes');
+    this.run = $('batch-run');
+    this.progress = $('batch-progress');
+    this.result = $('batch-result');
+    this.run.addEventListener('click', () => this.start());
+    store.on('hello', (m) => {
+      const max = m.limits.max_batch_episodes;
+      this.episodes.max = String(max);
+      if (Number(this.episodes.value) > max) this.episodes.value = String(max);
+    });
+    store.on('batch_progress', (m) => {
+      renderBatchProgress(this.progress, m);
+      setText(this.run, m.done < m.total ? 'Running…' : 'Run batch');
+    });
+    store.on('batch_result', (m) => {
+      this.progress.classList.add('hidden');
+      setText(this.run, 'Run batch');
+      renderBatchResult(this.result, m);
+    });
+    store.on('error', (m) => {
+      if (m.code === 'busy') setText(this.run, 'Run batch');
+    });
+  }
+
+  start() {
+    const n = Number(this.episodes.value);
+    const hello = this.store.state.hello;
+    const max = hello ? hello.limits.max_batch_episodes : Infinity;
+    if (!Number.isSafeInteger(n) || n < 1 || n > max) {
+      this.notify('client', `episodes must be a whole number from 1 to ${max}`);
+      return;
+    }
+    if (this.send(() => P.batch(n))) {
+      setText(this.run, 'Running…');
+      renderBatchProgress(this.progress, { done: 0, total: 2 * n });
+    }
+  }
 }

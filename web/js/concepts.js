@@ -1,24 +1,14 @@
-// One card per defender: the action distribution, and for every concept group of the schema the
-// predicted, oracle and applied values, with controls to force them.
+// The defender cards (#defenders): one per defender, with the action distribution, and for every
+// concept group of the episode's schema the predicted, oracle and applied values, with controls
+// to force them: a row per choice of a discrete group, a slider over a continuous group's bounds.
+// Titles, labels, values, id keys and bounds all come from the schema (web/js/schema.js); nothing
+// here knows a concept by name.
+//
+//   new DefenderPanel({ store, send }).render(); // render() after frames
 
-import { h, fmt, setText } from './dom.js';
-import { CONTINUOUS_RANGE, discreteNodeValue, discreteValueNode, nodeKey } from './protocol.js';
-
-const CONCEPT_TITLE = { range: 'Range', strategy: 'Strategy', target: 'Target', orientation: 'Orientation', position: 'Position' };
-
-/** Short label of node k of a discrete group (the schema's full label goes into the tooltip). */
-function shortLabel(group, k, full) {
-  switch (group.concept) {
-    case 'strategy':
-      return String(discreteNodeValue(group, k));
-    case 'range':
-      return k === 1 ? 'in range' : 'out of range';
-    case 'target':
-      return `A${k + 1}`;
-    default:
-      return full;
-  }
-}
+import * as P from './protocol.js';
+import { $, h, clear, fmt, setText } from './dom.js';
+import { choiceIndex, groupsOf } from './schema.js';
 
 function pct(v) {
   return `${Math.max(0, Math.min(1, v)) * 100}%`;
@@ -36,6 +26,7 @@ function setCentred(el, frac) {
   }
 }
 
+/** The card of one defender. */
 export class DefenderCard {
   /**
    * @param {number} d defender index
@@ -111,17 +102,18 @@ export class DefenderCard {
     const schema = this.schema;
     const box = h('div', { class: 'concepts' });
     for (const concept of schema.concepts) {
-      const groups = schema.groups.filter((g) => g.concept === concept);
+      const groups = groupsOf(schema, concept);
+      const title = groups[0] ? groups[0].title : concept;
       const conceptClear = h(
         'button',
-        { class: 'small ghost clear-concept', title: `Clear the ${concept} overrides of defender ${d + 1}`, dataset: { testid: `clear-${concept}-${d}` }, onclick: () => this.cb.clear(d, concept, undefined) },
+        { class: 'small ghost clear-concept', title: `Clear the ${title} overrides of defender ${d + 1}`, dataset: { testid: `clear-${concept}-${d}` }, onclick: () => this.cb.clear(d, concept, undefined) },
         '× clear',
       );
       this.clearButtons.set(`${concept}:`, conceptClear);
       const block = h(
         'div',
         { class: 'concept', dataset: { concept } },
-        h('div', { class: 'concept-head' }, h('span', {}, CONCEPT_TITLE[concept] || concept), h('span', { class: 'spacer' }), conceptClear),
+        h('div', { class: 'concept-head' }, h('span', {}, title), h('span', { class: 'spacer' }), conceptClear),
       );
       for (const g of groups) block.append(g.kind === 'discrete' ? this.buildDiscrete(g, groups.length > 1) : this.buildContinuous(g));
       box.append(block);
@@ -132,11 +124,11 @@ export class DefenderCard {
   buildDiscrete(g, showLabel) {
     const d = this.d;
     const wrap = h('div', { class: 'group' });
-    if (showLabel) wrap.append(h('div', { class: 'group-label' }, g.label.replace(/^[A-Za-z]+: /, '')));
+    if (showLabel && g.part) wrap.append(h('div', { class: 'group-label' }, g.part));
     for (let k = 0; k < g.len; k++) {
       const full = this.schema.node_labels[g.offset + k];
-      const key = nodeKey(g, k);
-      const id = g.opponent === null || g.opponent === undefined ? `${g.concept}-${d}-${key}` : `${g.concept}-${d}-${g.opponent}-${key}`;
+      const choice = g.choices[k];
+      const id = g.opponent === null || g.opponent === undefined ? `${g.concept}-${d}-${choice.key}` : `${g.concept}-${d}-${g.opponent}-${choice.key}`;
       const bars = {
         predicted: h('div', { class: 'fill' }),
         oracle: h('div', { class: 'fill' }),
@@ -152,7 +144,7 @@ export class DefenderCard {
           dataset: { testid: `override-${id}`, concept: g.concept, node: String(g.offset + k) },
           onclick: () => this.clickDiscrete(g, k),
         },
-        h('span', { class: 'node-label' }, shortLabel(g, k, full)),
+        h('span', { class: 'node-label' }, choice.label),
         h(
           'span',
           { class: 'bars' },
@@ -172,7 +164,8 @@ export class DefenderCard {
   buildContinuous(g) {
     const d = this.d;
     // Slider ends on whole hundredths (-3.14 … 3.14 for radians), so that its values stay round.
-    const [lo, hi] = (CONTINUOUS_RANGE[g.concept] || [-1, 1]).map((x, i) => (i === 0 ? Math.ceil(x * 100) : Math.floor(x * 100)) / 100);
+    const [lo, hi] = g.bounds.map((x, i) => (i === 0 ? Math.ceil(x * 100) : Math.floor(x * 100)) / 100);
+    const unit = g.unit ? ` ${g.unit}` : '';
     const id = `${g.concept}-${d}-${g.opponent}`;
     const bars = {
       predicted: h('div', { class: 'cfill' }),
@@ -189,7 +182,7 @@ export class DefenderCard {
       max: String(hi),
       step: '0.01',
       value: '0',
-      title: `Force ${g.label} (${lo.toFixed(2)} … ${hi.toFixed(2)})`,
+      title: `Force ${g.label} (${lo.toFixed(2)} … ${hi.toFixed(2)}${unit})`,
       dataset: { testid: `override-${id}` },
     });
     const entry = { group: g, input, bars, applied, badge, valueEl, dragging: false, el: null };
@@ -209,7 +202,7 @@ export class DefenderCard {
     const el = h(
       'div',
       { class: 'crow', dataset: { concept: g.concept, node: String(g.offset) }, title: this.schema.node_labels[g.offset] },
-      h('span', { class: 'node-label' }, `A${g.opponent + 1}`),
+      h('span', { class: 'node-label' }, g.part ?? g.title),
       h(
         'span',
         { class: 'cbars' },
@@ -228,10 +221,10 @@ export class DefenderCard {
 
   /** A click on a discrete node: force it, or, when that very value is already held, release it. */
   clickDiscrete(g, k) {
-    const value = discreteNodeValue(g, k);
+    const value = g.choices[k].value;
     const held = this.heldFor(g);
-    const opponent = g.concept === 'range' ? g.opponent : undefined;
-    if (held && held.value === value) this.cb.clear(this.d, g.concept, opponent);
+    const opponent = g.opponent ?? undefined;
+    if (held && choiceIndex(g, held.value) === k) this.cb.clear(this.d, g.concept, opponent);
     else this.cb.override(this.d, g.concept, opponent, value);
   }
 
@@ -245,7 +238,7 @@ export class DefenderCard {
     this.oracle = oracle;
     for (const r of this.rows) {
       const held = this.heldFor(r.group);
-      const on = !!held && discreteValueNode(r.group.concept, held.value) === r.k;
+      const on = !!held && choiceIndex(r.group, held.value) === r.k;
       r.el.classList.toggle('held', on);
       r.el.classList.toggle('once', on && held.mode === 'once');
     }
@@ -311,7 +304,7 @@ export class DefenderCard {
     }
     for (const s of this.sliders) {
       const n = s.group.offset;
-      const [lo, hi] = CONTINUOUS_RANGE[s.group.concept] || [-1, 1];
+      const [lo, hi] = s.group.bounds;
       const scale = Math.max(Math.abs(lo), Math.abs(hi));
       const a = v.applied[n];
       setCentred(s.bars.predicted, (v.predicted[n] ?? 0) / scale);
@@ -330,5 +323,83 @@ export class DefenderCard {
         setText(s.valueEl, a.toFixed(2));
       }
     }
+  }
+}
+
+/** The cards of the episode's defenders, and the legend of their bars (#legend). */
+export class DefenderPanel {
+  /**
+   * @param {object} o
+   * @param {import('./store.js').Store} o.store
+   * @param {(build: object | (() => object)) => boolean} o.send
+   */
+  constructor({ store, send }) {
+    this.store = store;
+    this.send = send;
+    this.root = $('defenders');
+    this.legend = $('legend');
+    /** "all defenders" and "once": how a click on a card forces. */
+    this.allDefenders = $('all-defenders');
+    this.once = $('once');
+    this.cards = [];
+    store.on('episode', (e) => {
+      this.build(e);
+      this.setOverrides(store.state.overrides);
+    });
+    store.on('overrides', (m) => this.setOverrides(m));
+  }
+
+  build(e) {
+    const teams = P.parseTeams(e.teams);
+    const n = teams ? teams.defenders : 0;
+    const hello = this.store.state.hello;
+    const send = this.send;
+    const cb = {
+      override: (d, concept, opponent, value) =>
+        send(() =>
+          P.override({
+            defender: this.allDefenders.checked ? null : d,
+            concept,
+            opponent: opponent ?? undefined,
+            value,
+            mode: this.once.checked ? 'once' : 'hold',
+          }),
+        ),
+      clear: (d, concept, opponent) =>
+        send(() => P.clearOverride({ defender: this.allDefenders.checked ? undefined : d, concept, opponent: opponent ?? undefined })),
+      clearDefender: (d) => send(() => P.clearOverride({ defender: d })),
+    };
+    clear(this.root);
+    this.cards = [];
+    for (let d = 0; d < n; d++) {
+      const card = new DefenderCard(d, e.schema, hello ? hello.actions : [], cb);
+      this.cards.push(card);
+      this.root.append(card.el);
+    }
+    this.legend.classList.toggle('hidden', !e.schema.concepts.length);
+  }
+
+  setOverrides(m) {
+    this.cards.forEach((card, d) =>
+      card.setOverrides(
+        m.overrides.filter((o) => o.defender === d),
+        m.oracle,
+      ),
+    );
+  }
+
+  render() {
+    const s = this.store.state;
+    const m = s.latest.main;
+    if (!m) return;
+    const t = s.forked ? s.latest.twin : null;
+    const twinView = (m.twin || (t && t.twin)) ?? null;
+    this.cards.forEach((card, d) => {
+      const v = m.defenders.find((x) => x.index === d) ?? m.defenders[d];
+      if (!v) return;
+      const tv = t ? (t.defenders.find((x) => x.index === d) ?? null) : null;
+      const me = m.agents.find((a) => a.team === 'defender' && a.index === d);
+      card.update(v, tv, twinView && s.forked ? twinView.action_tv[d] : null, m.rewards ? m.rewards[d] : undefined, me ? me.alive : true);
+    });
   }
 }

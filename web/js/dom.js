@@ -1,5 +1,8 @@
 // Small DOM helpers shared by the modules.
 
+/** The element with this id. */
+export const $ = (id) => document.getElementById(id);
+
 /**
  * Creates an element: h('div', {class: 'x', dataset: {testid: 'y'}, onclick: f}, child, 'text').
  * Attributes starting with "on" become listeners; `dataset` sets data-* attributes.
@@ -35,6 +38,38 @@ export function fmt(v, digits = 2) {
 /** Sets textContent only when it changes (cheap per-frame updates). */
 export function setText(el, s) {
   if (el.textContent !== s) el.textContent = s;
+}
+
+/** Replaces a select's options, keeping its value when it is still offered. */
+export function fillSelect(select, items, label = (x) => x, value = (x) => x) {
+  const keep = select.value;
+  clear(select);
+  for (const it of items) select.append(h('option', { value: value(it) }, label(it)));
+  if ([...select.options].some((o) => o.value === keep)) select.value = keep;
+}
+
+/** Whether a select offers this value. */
+export function offers(select, value) {
+  return [...select.options].some((o) => o.value === value);
+}
+
+/**
+ * Wraps `fn` so that any number of calls before the next animation frame run it once. A timeout
+ * backs the animation frame up, since hidden tabs get none.
+ */
+export function coalesced(fn) {
+  let pending = false;
+  const run = () => {
+    if (!pending) return;
+    pending = false;
+    fn();
+  };
+  return () => {
+    if (pending) return;
+    pending = true;
+    requestAnimationFrame(run);
+    setTimeout(run, 100);
+  };
 }
 
 /** Toasts: dismissable messages in a corner. */

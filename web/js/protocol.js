@@ -1,33 +1,13 @@
-// The dashboard's wire protocol, version 1: the JavaScript mirror of
-// server/dashboard/src/protocol.rs (the authority) and docs/protocol.md.
-// This is the one module that knows message shapes: every client message is built (and checked)
-// here, and every server message is checked here before the UI reads it.
+// The dashboard's wire protocol, version 1: the JavaScript side of
+// server/dashboard/src/protocol.rs (the authority), docs/protocol.md and the JSON Schema generated
+// from the Rust types, docs/protocol.schema.json (tests/browser/protocol.test.mjs checks this module
+// against it and against the shared fixtures in tests/fixtures/protocol/).
+// This is the one module that knows message shapes: every client message is built (and its shape
+// checked) here, and every server message is checked here before the UI reads it.
+// It knows no concept by name: which concepts, groups and values a model has is in the schema the
+// server sends (web/js/schema.js reads it), and the server checks overrides against it.
 
 export const PROTOCOL_VERSION = 1;
-
-/** The five concepts, in layout order (Concept::ALL). */
-export const CONCEPTS = Object.freeze(['range', 'strategy', 'target', 'orientation', 'position']);
-
-/** Discrete (softmax groups) or continuous (real nodes), per concept (Concept::kind). */
-export const CONCEPT_KIND = Object.freeze({
-  range: 'discrete',
-  strategy: 'discrete',
-  target: 'discrete',
-  orientation: 'continuous',
-  position: 'continuous',
-});
-
-/** Concepts whose groups are per opponent (they take an `opponent` in overrides). */
-export const PER_OPPONENT = Object.freeze(['range', 'orientation', 'position']);
-
-/** Strategy values, in the Strategy group's node order (Strategy::ALL). */
-export const STRATEGY_VALUES = Object.freeze(['left', 'right', 'random']);
-
-/** Value ranges of continuous concepts: Orientation in radians, Position scaled. */
-export const CONTINUOUS_RANGE = Object.freeze({
-  orientation: Object.freeze([-Math.PI, Math.PI]),
-  position: Object.freeze([-1, 1]),
-});
 
 /** How the oracle intervenes (OracleMode): the paper's corrective protocol first, the default. */
 export const ORACLE_MODES = Object.freeze(['corrective', 'overwrite']);
@@ -98,6 +78,16 @@ const isObject = (v) => v !== null && typeof v === 'object' && !Array.isArray(v)
 const isUint = (v) => Number.isSafeInteger(v) && v >= 0;
 const isFiniteNumber = (v) => typeof v === 'number' && Number.isFinite(v);
 const absent = (v) => v === undefined || v === null;
+const isArray = Array.isArray;
+const isString = (v) => typeof v === 'string';
+/** A concept name (which ones a model has is the schema's business, and the server's). */
+const isName = (v) => typeof v === 'string' && v.length > 0;
+const isBool = (v) => typeof v === 'boolean';
+const isPair = (v) => isArray(v) && v.length === 2 && v.every(isFiniteNumber);
+
+function need(msg, field, check, what) {
+  if (!check(msg[field])) fail(`${msg.type}: field ${field} must be ${what} (got ${JSON.stringify(msg[field])})`);
+}
 
 function optUint(name, v) {
   if (!absent(v) && !isUint(v)) fail(`${name} must be a non-negative integer (got ${JSON.stringify(v)})`);
@@ -150,38 +140,22 @@ export function validateClient(msg) {
       oneOf('action', msg.action, CONTROL_ACTIONS);
       if (!absent(msg.speed) && !(isFiniteNumber(msg.speed) && msg.speed > 0)) fail('speed must be a positive number');
       break;
-    case 'override': {
+    case 'override':
       optUint('defender', msg.defender);
-      oneOf('concept', msg.concept, CONCEPTS);
+      need(msg, 'concept', isName, 'a concept name');
       optUint('opponent', msg.opponent);
       if (!absent(msg.mode)) oneOf('mode', msg.mode, OVERRIDE_MODES);
-      const perOpponent = PER_OPPONENT.includes(msg.concept);
-      if (perOpponent && absent(msg.opponent)) fail(`override of ${msg.concept} needs an opponent`);
-      if (!perOpponent && !absent(msg.opponent)) fail(`override of ${msg.concept} takes no opponent`);
-      const v = msg.value;
-      switch (msg.concept) {
-        case 'strategy':
-          oneOf('strategy value', v, STRATEGY_VALUES);
-          break;
-        case 'range':
-          if (typeof v !== 'boolean') fail('range value must be true (in range) or false');
-          break;
-        case 'target':
-          if (!isUint(v)) fail('target value must be an opponent index');
-          break;
-        default:
-          if (!isFiniteNumber(v)) fail(`${msg.concept} value must be a finite number`);
-      }
+      if (msg.value === undefined) fail('override needs a value');
+      if (typeof msg.value === 'number' && !isFiniteNumber(msg.value)) fail('override value must be a finite number');
       break;
-    }
     case 'clear_override':
       optUint('defender', msg.defender);
-      if (!absent(msg.concept)) oneOf('concept', msg.concept, CONCEPTS);
+      if (!absent(msg.concept)) need(msg, 'concept', isName, 'a concept name');
       optUint('opponent', msg.opponent);
       break;
     case 'oracle':
       if (!Array.isArray(msg.concepts)) fail('oracle concepts must be a list');
-      for (const c of msg.concepts) oneOf('oracle concept', c, CONCEPTS);
+      for (const c of msg.concepts) if (!isName(c)) fail(`oracle concepts must be concept names (got ${JSON.stringify(c)})`);
       if (!absent(msg.mode)) oneOf('oracle mode', msg.mode, ORACLE_MODES);
       break;
     case 'seek':
@@ -213,11 +187,12 @@ export function control(action, speed) {
 }
 
 /**
- * Force a concept from the next step. `defender` null or undefined: every defender.
- * Values: strategy "left" | "right" | "random"; range true | false (with `opponent`);
- * target an opponent index; orientation radians and position [-1, 1] (with `opponent`).
+ * Force a concept from the next step. `defender` null (or absent): every defender; `opponent` for
+ * a concept with one group per opponent; `value` one of the group's `choices[].value` (discrete)
+ * or a number within its `bounds` (continuous); `mode` `hold` (the server's default) or `once`.
+ * Fields left undefined are left out.
  */
-export function override({ defender = null, concept, opponent, value, mode = 'hold' }) {
+export function override({ defender, concept, opponent, value, mode } = {}) {
   return validateClient(compact({ type: CLIENT.OVERRIDE, defender, concept, opponent, value, mode }));
 }
 
@@ -266,23 +241,36 @@ export function encodeClient(msg, maxBytes = Infinity) {
 
 // ---- Server messages ----
 
-function need(msg, field, check, what) {
-  if (!check(msg[field])) fail(`${msg.type}: field ${field} must be ${what} (got ${JSON.stringify(msg[field])})`);
-}
-const isArray = Array.isArray;
-const isString = (v) => typeof v === 'string';
-const isBool = (v) => typeof v === 'boolean';
-const isPair = (v) => isArray(v) && v.length === 2 && v.every(isFiniteNumber);
+const isNullOr = (check) => (v) => v === null || check(v);
 
+/** Checks the shape of a concept schema: the group fields the concept panels are built from. */
 function checkSchema(s, where) {
   if (!isObject(s)) fail(`${where}: schema must be an object`);
   if (!isUint(s.n_opponents)) fail(`${where}: schema.n_opponents must be an integer`);
   if (!isArray(s.concepts) || !isArray(s.groups) || !isArray(s.node_labels)) fail(`${where}: schema lists missing`);
+  if (!s.concepts.every(isName)) fail(`${where}: schema.concepts must be names`);
   for (const g of s.groups) {
-    if (!CONCEPTS.includes(g.concept) || !['discrete', 'continuous'].includes(g.kind) || !isUint(g.offset) || !isUint(g.len)) {
-      fail(`${where}: bad schema group ${JSON.stringify(g)}`);
+    const bad = (what) => fail(`${where}: schema group ${JSON.stringify(g && g.label)}: ${what}`);
+    if (!isObject(g)) bad('not an object');
+    if (!isName(g.concept) || !s.concepts.includes(g.concept)) bad('concept must be one of schema.concepts');
+    if (!['discrete', 'continuous'].includes(g.kind)) bad('kind must be discrete or continuous');
+    if (!isUint(g.offset) || !isUint(g.len) || g.len < 1) bad('offset and len must be integers, len at least 1');
+    if (g.offset + g.len > s.node_labels.length) bad('exceeds the nodes');
+    if (!isNullOr(isUint)(g.opponent)) bad('opponent must be an integer or null');
+    if (!isString(g.label) || !isString(g.title)) bad('label and title must be strings');
+    if (!isNullOr(isString)(g.part)) bad('part must be a string or null');
+    if (!isArray(g.choices)) bad('choices must be a list');
+    if (g.kind === 'discrete') {
+      if (g.choices.length !== g.len) bad(`needs one choice per node (${g.len}), has ${g.choices.length}`);
+      for (const c of g.choices) {
+        if (!isObject(c) || c.value === undefined || !isString(c.label) || !isString(c.key)) bad('every choice needs a value, a label and a key');
+      }
+      if (g.bounds !== null || g.unit !== null) bad('a discrete group has null bounds and unit');
+    } else {
+      if (g.choices.length !== 0) bad('a continuous group has no choices');
+      if (!isPair(g.bounds) || !(g.bounds[0] < g.bounds[1])) bad('bounds must be [lo, hi] with lo < hi');
+      if (!isNullOr(isString)(g.unit)) bad('unit must be a string or null');
     }
-    if (g.offset + g.len > s.node_labels.length) fail(`${where}: schema group ${g.label} exceeds the nodes`);
   }
 }
 
@@ -396,37 +384,4 @@ export function parseServer(text) {
 export function parseTeams(teams) {
   const m = /^(\d+)v(\d+)$/.exec(teams || '');
   return m ? { defenders: Number(m[1]), attackers: Number(m[2]) } : null;
-}
-
-/** The value a node of a discrete group stands for, as an override takes it. */
-export function discreteNodeValue(group, k) {
-  switch (group.concept) {
-    case 'strategy':
-      return STRATEGY_VALUES[k];
-    case 'range':
-      return k === 1; // [not taggable, taggable now]
-    case 'target':
-      return k; // one-hot of the pursued opponent
-    default:
-      return undefined;
-  }
-}
-
-/** The node (within its group) that an override value selects, for discrete groups. */
-export function discreteValueNode(concept, value) {
-  switch (concept) {
-    case 'strategy':
-      return STRATEGY_VALUES.indexOf(value);
-    case 'range':
-      return value === true ? 1 : value === false ? 0 : -1;
-    case 'target':
-      return Number.isInteger(value) ? value : -1;
-    default:
-      return -1;
-  }
-}
-
-/** Stable key of a node for ids: the strategy name, "true"/"false" for Range, the index for Target. */
-export function nodeKey(group, k) {
-  return String(discreteNodeValue(group, k));
 }

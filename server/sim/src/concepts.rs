@@ -202,6 +202,9 @@ pub struct Choice {
     pub label: String,
     /// A stable identifier fragment: the value as text ("true", "left", "1").
     pub key: String,
+    /// The opponent (0-based) the choice designates, for views that point at it (Target's
+    /// choices); `None` for the others.
+    pub opponent: Option<usize>,
 }
 
 /// One concept group's value, typed: Range as a bool, Strategy as a [`Strategy`], Target as an
@@ -405,7 +408,15 @@ impl ConceptSchema {
     /// A group's choices (discrete) and node labels, for `n` opponents; `opponent` is the group's.
     fn nodes_of(c: Concept, n: usize, opponent: Option<usize>) -> (Vec<Choice>, Vec<String>) {
         let o = opponent.map_or(0, |j| j + 1);
-        let choice = |value: ConceptValue, label: String, key: String| Choice { value, label, key };
+        let choice = |value: ConceptValue, label: String, key: String| Choice {
+            value,
+            label,
+            key,
+            opponent: match value {
+                ConceptValue::Target(j) => Some(j),
+                _ => None,
+            },
+        };
         match c {
             Concept::Range => (
                 vec![

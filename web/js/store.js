@@ -1,0 +1,149 @@
+// The client's state, and how each server message changes it. Panels read `store.state` and
+// subscribe to the events the store emits after each change; the store never touches the DOM.
+//
+//   store.on('episode', (e) => ...);  // also: hello, frame, overrides, forked, batch_progress,
+//   store.handle(msg);                //       batch_result, error (each after the state changed)
+//
+// Events: `hello`, `episode`, `overrides`, `batch_progress`, `batch_result` and `error` carry their
+// message; `frame` means the latest frames changed (a frame arrived, or the live one is back);
+// `forked` carries `{ on, changed }` whenever the twin is shown or dropped (an episode drops it).
+
+import * as P from './protocol.js';
+
+/** For this long after a pause is sent (ms), a frame's `playing: true` is one already on its way. */
+const PAUSE_GRACE_MS = 600;
+
+export class Store {
+  constructor() {
+    this.state = {
+      /** The server's hello message. */
+      hello: null,
+      /** The current episode message. */
+      episode: null,
+      /** Whether the episode is forked into twins. */
+      forked: false,
+      /** Live frames of the current episode, per pane, by step (for the scrub bar and the trails). */
+      history: { main: new Map(), twin: new Map() },
+      /** The frame on screen, per pane (a recorded one after a seek). */
+      latest: { main: null, twin: null },
+      /** The newest live frame, per pane. */
+      lastLive: { main: null, twin: null },
+      /** The last live step of the main pane. */
+      maxStep: 0,
+      /** Whether playback is running, as far as the page knows. */
+      playing: false,
+      /** When the page last sent a pause (performance.now()), 0 after a play. */
+      pauseSentAt: 0,
+      /** The server's overrides message. */
+      overrides: { overrides: [], oracle: [], oracle_mode: 'corrective' },
+    };
+    this.listeners = new Map();
+  }
+
+  /** Calls `fn(arg)` after every change of this kind. */
+  on(event, fn) {
+    if (!this.listeners.has(event)) this.listeners.set(event, []);
+    this.listeners.get(event).push(fn);
+  }
+
+  emit(event, arg) {
+    for (const fn of this.listeners.get(event) || []) fn(arg);
+  }
+
+  /** Takes one checked server message. */
+  handle(msg) {
+    const s = this.state;
+    switch (msg.type) {
+      case P.SERVER.HELLO:
+        s.hello = msg;
+        return this.emit('hello', msg);
+      case P.SERVER.EPISODE:
+        return this.onEpisode(msg);
+      case P.SERVER.FRAME:
+        return this.onFrame(msg);
+      case P.SERVER.OVERRIDES:
+        s.overrides = msg;
+        return this.emit('overrides', msg);
+      case P.SERVER.FORKED:
+        return this.setForked(true);
+      case P.SERVER.UNFORKED:
+        return this.setForked(false);
+      case P.SERVER.BATCH_PROGRESS:
+      case P.SERVER.BATCH_RESULT:
+      case P.SERVER.ERROR:
+        return this.emit(msg.type, msg);
+      default:
+        return undefined;
+    }
+  }
+
+  /** The hello's entry for a model. */
+  modelInfo(name) {
+    return this.state.hello ? this.state.hello.models.find((x) => x.name === name) : undefined;
+  }
+
+  onEpisode(e) {
+    const s = this.state;
+    s.episode = e;
+    s.history = { main: new Map(), twin: new Map() };
+    s.latest = { main: null, twin: null };
+    s.lastLive = { main: null, twin: null };
+    s.maxStep = 0;
+    this.setForked(false);
+    this.emit('episode', e);
+  }
+
+  onFrame(f) {
+    const s = this.state;
+    if (!s.episode || f.episode !== s.episode.episode) return; // a frame of an earlier episode
+    const pane = f.pane;
+    if (pane === 'twin' && !s.forked) this.setForked(true);
+    if (f.live) {
+      const hist = s.history[pane];
+      // A live frame at or before recorded ones starts the record again from there.
+      for (const k of hist.keys()) if (k > f.step) hist.delete(k);
+      hist.set(f.step, f);
+      if (pane === 'main') s.maxStep = f.step;
+    }
+    s.latest[pane] = f;
+    if (f.live) s.lastLive[pane] = f;
+    // The frame's `playing` is the server's state when it built the frame: the last frame of an
+    // episode still says true, and a frame already on its way when we paused does too.
+    let playing = f.playing && !this.allEnded();
+    if (playing && performance.now() - s.pauseSentAt < PAUSE_GRACE_MS) playing = false;
+    s.playing = playing;
+    this.emit('frame', f);
+  }
+
+  /** Shows or drops the twin; a change starts the twin's record afresh. */
+  setForked(on) {
+    const s = this.state;
+    const changed = on !== s.forked;
+    s.forked = on;
+    if (changed) {
+      s.history.twin = new Map();
+      s.latest.twin = null;
+      s.lastLive.twin = null;
+    }
+    this.emit('forked', { on, changed });
+  }
+
+  /** Whether every pane's episode has ended (nothing left to play). */
+  allEnded() {
+    const s = this.state;
+    const ended = (f) => !!(f && f.outcome);
+    return ended(s.lastLive.main) && (!s.forked || ended(s.lastLive.twin));
+  }
+
+  /** Records that the page asked for play (true) or pause (false). */
+  setPlaying(on) {
+    this.state.playing = on;
+    this.state.pauseSentAt = on ? 0 : performance.now();
+  }
+
+  /** Puts the newest live frame of the main pane back on screen (after a replay). */
+  showLive() {
+    this.state.latest.main = this.state.lastLive.main;
+    this.emit('frame', this.state.latest.main);
+  }
+}
