@@ -86,6 +86,16 @@ pub enum ClientMessage {
         /// Step number.
         step: u32,
     },
+    /// What-if: the action distribution of `defender` with each option of one concept group
+    /// forced now, on top of what is forced already (answered with [`ServerMessage::Preview`]).
+    Preview {
+        /// Defender index (0-based).
+        defender: usize,
+        /// The concept.
+        concept: Concept,
+        /// The opponent, for Range, Orientation and Position (0-based).
+        opponent: Option<usize>,
+    },
     /// Run `episodes` episodes (the same seeds twice) with and without the current intervention.
     Batch {
         /// Number of episodes.
@@ -156,6 +166,8 @@ pub enum ServerMessage {
     },
     /// A batch comparison finished.
     BatchResult(BatchResult),
+    /// The answer to a what-if preview.
+    Preview(Preview),
     /// A request was refused; the session goes on.
     Error {
         /// Machine-readable kind.
@@ -351,6 +363,39 @@ pub struct DefenderView {
     pub oracle: Vec<f32>,
     /// Which nodes an override or the oracle forced.
     pub overridden: Vec<bool>,
+    /// Where any node of this defender was forced: the action probabilities the same state gives
+    /// without any intervention; `null` otherwise.
+    pub probs_plain: Option<Vec<f32>>,
+}
+
+/// A what-if preview: one defender's action distribution with each option of a concept group
+/// forced at the current step.
+#[derive(Clone, Debug, Serialize, JsonSchema)]
+pub struct Preview {
+    /// Episode number within the session.
+    pub episode: u64,
+    /// The step the distributions are for (the main pane's current frame).
+    pub step: u32,
+    /// Defender index.
+    pub defender: usize,
+    /// The concept.
+    pub concept: Concept,
+    /// The opponent, for per-opponent concepts.
+    pub opponent: Option<usize>,
+    /// One per choice of a discrete group (in choice order), or evenly spaced values over a
+    /// continuous group's bounds.
+    pub options: Vec<PreviewOption>,
+}
+
+/// One option of a [`Preview`].
+#[derive(Clone, Debug, Serialize, JsonSchema)]
+pub struct PreviewOption {
+    /// The value forced.
+    pub value: ConceptValue,
+    /// Its label (the choice's, or the value written out).
+    pub label: String,
+    /// Action probabilities with it forced, in `hello.actions` order.
+    pub probs: Vec<f32>,
 }
 
 /// How an episode ended.
@@ -402,6 +447,10 @@ pub struct OverrideItem {
 /// A batch comparison's outcome.
 #[derive(Clone, Debug, Serialize, JsonSchema)]
 pub struct BatchResult {
+    /// The session's episode number when the batch was asked for.
+    pub episode: u64,
+    /// The model compared.
+    pub model: String,
     /// Episodes per arm.
     pub episodes: u64,
     /// Seed of the episode seeds (the same for both arms).

@@ -11,7 +11,7 @@ use crate::overrides::Overrides;
 use crate::protocol::{
     error, AgentView, ArenaInfo, BatchResult, ClientMessage, ControlAction, DefenderView,
     EpisodeInfo, ErrorCode, Frame, Hello, Limits, ModelInfo, OutcomeView, OverrideState, Pane,
-    ServerMessage, TwinView, PROTOCOL_VERSION,
+    Preview, PreviewOption, ServerMessage, TwinView, PROTOCOL_VERSION,
 };
 use burn::tensor::Device;
 use intervene_policy::agent::{AgentStep, PolicyAgent, Sampling};
@@ -19,7 +19,7 @@ use intervene_policy::loss::ConceptErrors;
 use intervene_sim::config::MAX_SEVERITY;
 use intervene_sim::rng::{derive_seed, Rng};
 use intervene_sim::stats::{fisher_exact, Proportion};
-use intervene_sim::{Action, Env, GameConfig, OracleMode, StrategyChoice};
+use intervene_sim::{Action, ConceptValue, Env, GameConfig, OracleMode, StrategyChoice};
 use std::sync::Arc;
 
 /// Limits a session enforces on requests.
@@ -94,6 +94,8 @@ struct Twin {
 #[derive(Clone)]
 pub struct BatchJob {
     model: Model,
+    /// The session's episode number when it was asked for.
+    episode: u64,
     game: GameConfig,
     choice: StrategyChoice,
     overrides: Overrides,
@@ -286,6 +288,65 @@ impl Session {
                 .is_none_or(|t| t.track.env.outcome().is_some())
     }
 
+    /// What-if options of one concept group: a discrete group's choices, or this many values
+    /// evenly spaced over a continuous group's bounds.
+    pub const PREVIEW_STEPS: usize = 9;
+
+    /// The what-if preview of `defender` for every option of the group of `concept` about
+    /// `opponent`, from the main pane's current state.
+    fn preview(
+        &self,
+        defender: usize,
+        concept: intervene_sim::Concept,
+        opponent: Option<usize>,
+    ) -> ServerMessage {
+        let nd = self.model().teams.defenders;
+        if defender >= nd {
+            return error(
+                ErrorCode::OutOfRange,
+                format!("defender {defender} does not exist (0 to {})", nd - 1),
+            );
+        }
+        let schema = self.model().policy.schema();
+        let group = match schema.group(concept, opponent) {
+            Ok(g) => g,
+            Err(e) => return crate::protocol::concept_error(e),
+        };
+        let options: Vec<(ConceptValue, String)> = match group.bounds {
+            None => group.choices.iter().map(|c| (c.value, c.label.clone())).collect(),
+            Some([lo, hi]) => (0..Self::PREVIEW_STEPS)
+                .filter_map(|i| {
+                    let x = lo + (hi - lo) * i as f32 / (Self::PREVIEW_STEPS - 1) as f32;
+                    let v = ConceptValue::from_json(concept, &serde_json::json!(x)).ok()?;
+                    Some((v, format!("{x:.2}")))
+                })
+                .collect(),
+        };
+        let nodes: Vec<Vec<(usize, f32)>> = options
+            .iter()
+            .map(|(v, _)| schema.encode(*v, opponent).expect("the group's own values"))
+            .collect();
+        let Some(probs) = self.main.agent.preview(defender, &nodes) else {
+            return error(ErrorCode::Unsupported, "no step to preview yet");
+        };
+        ServerMessage::Preview(Preview {
+            episode: self.episode,
+            step: self.main.env.steps(),
+            defender,
+            concept,
+            opponent,
+            options: options
+                .into_iter()
+                .zip(probs)
+                .map(|((value, label), probs)| PreviewOption {
+                    value,
+                    label,
+                    probs,
+                })
+                .collect(),
+        })
+    }
+
     /// Handles one client message.
     pub fn handle(&mut self, msg: ClientMessage) -> Reply {
         match msg {
@@ -379,6 +440,13 @@ impl Session {
                         self.playing = false;
                         Reply::default()
                     }
+                    ControlAction::Step if self.finished() => {
+                        self.playing = false;
+                        Reply::one(error(
+                            ErrorCode::Unsupported,
+                            "the episode has ended; start a new one",
+                        ))
+                    }
                     ControlAction::Step => {
                         self.playing = false;
                         Reply {
@@ -422,6 +490,11 @@ impl Session {
                     Err(e) => Reply::one(crate::protocol::concept_error(e)),
                 }
             }
+            ClientMessage::Preview {
+                defender,
+                concept,
+                opponent,
+            } => Reply::one(self.preview(defender, concept, opponent)),
             ClientMessage::ClearOverride {
                 defender,
                 concept,
@@ -510,6 +583,7 @@ impl Session {
                 let seed = seed.unwrap_or_else(|| self.seeds.next_u64() % 1_000_000);
                 let job = BatchJob {
                     model: self.model().clone(),
+                    episode: self.episode,
                     game: self.main.env.config().clone(),
                     choice: self.choice,
                     overrides: self.overrides.held(),
@@ -607,6 +681,10 @@ impl Session {
                 applied: slice(&s.applied, d),
                 oracle: slice(&s.oracle, d),
                 overridden: slice(&s.forced, d).iter().map(|&m| m != 0.0).collect(),
+                probs_plain: slice(&s.forced, d)
+                    .iter()
+                    .any(|&m| m != 0.0)
+                    .then(|| s.probs_plain[d * Action::COUNT..(d + 1) * Action::COUNT].to_vec()),
             })
             .collect();
         let mut errors = ConceptErrors::default();
@@ -727,6 +805,8 @@ impl BatchJob {
         }
         let n = self.episodes;
         Some(BatchResult {
+            episode: self.episode,
+            model: self.model.name.clone(),
             episodes: n,
             seed: self.seed,
             intervention: self.overrides.describe(),

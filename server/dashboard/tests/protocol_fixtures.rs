@@ -127,6 +127,11 @@ fn the_server_fixtures_are_what_a_real_session_sends() {
     sent.push(("frame-forced", r.messages.into_iter().last().unwrap()));
     let r = reply(
         &mut s,
+        r#"{"type":"preview","defender":0,"concept":"range","opponent":1}"#,
+    );
+    sent.push(("preview-range", r.messages.into_iter().next().unwrap()));
+    let r = reply(
+        &mut s,
         r#"{"type":"override","defender":0,"concept":"position","opponent":0,"value":3}"#,
     );
     sent.push(("error-out-of-range", r.messages.into_iter().next().unwrap()));

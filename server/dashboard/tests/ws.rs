@@ -1114,3 +1114,125 @@ async fn a_corrupt_model_folder_is_skipped_and_the_server_starts_with_the_rest()
     s.shutdown().await;
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+fn probs(v: &Value) -> Vec<f64> {
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect()
+}
+
+#[tokio::test]
+async fn previews_and_the_plain_distribution_show_what_an_override_changes() {
+    let s = server().await;
+    let (mut c, hello, _) = open(&s).await;
+    episode_on(&mut c, &hello, "hard", 3).await;
+    step(&mut c).await;
+    // Nothing forced: no plain distribution beside the policy's own.
+    let f = step(&mut c).await;
+    assert!(f["defenders"][0]["probs_plain"].is_null(), "{}", f["defenders"][0]);
+    // A preview of Range about opponent 1: one option per choice, each a distribution.
+    let tag = hello["actions"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .position(|a| a == "tag")
+        .unwrap();
+    c.send(&json!({"type": "preview", "defender": 0, "concept": "range", "opponent": 0}))
+        .await
+        .unwrap();
+    let p = c.recv_type("preview", T).await.unwrap();
+    assert_eq!(p["defender"], 0);
+    assert_eq!(p["step"], f["step"]);
+    let options = p["options"].as_array().unwrap();
+    assert_eq!(options.len(), 2);
+    assert_eq!(options[1]["value"], true);
+    assert_eq!(options[1]["label"], "in range");
+    for o in options {
+        let sum: f64 = probs(&o["probs"]).iter().sum();
+        assert!((sum - 1.0).abs() < 1e-4, "{sum}");
+    }
+    assert!(
+        probs(&options[1]["probs"])[tag] > probs(&options[0]["probs"])[tag],
+        "in range raises P(tag): {options:?}"
+    );
+    // A continuous group gives evenly spaced values over its bounds.
+    c.send(&json!({"type": "preview", "defender": 1, "concept": "position", "opponent": 1}))
+        .await
+        .unwrap();
+    let p = c.recv_type("preview", T).await.unwrap();
+    let values: Vec<f64> = p["options"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|o| o["value"].as_f64().unwrap())
+        .collect();
+    assert_eq!(values.len(), 9);
+    assert!((values[0] + 1.0).abs() < 1e-6 && (values[8] - 1.0).abs() < 1e-6, "{values:?}");
+    // Bad previews are refused as overrides are.
+    for (bad, code) in [
+        (json!({"type": "preview", "defender": 0, "concept": "range"}), "out_of_range"),
+        (json!({"type": "preview", "defender": 7, "concept": "strategy"}), "out_of_range"),
+    ] {
+        c.send(&bad).await.unwrap();
+        assert_eq!(c.recv_type("error", T).await.unwrap()["code"], code, "{bad}");
+    }
+    // Forcing Range = in range on defender 1: its frames carry the plain distribution, which
+    // differs from the intervened one; defender 2's, untouched, carry none.
+    c.send(&json!({"type": "override", "defender": 0, "concept": "range", "opponent": 0, "value": true}))
+        .await
+        .unwrap();
+    c.recv_type("overrides", T).await.unwrap();
+    let f = step(&mut c).await;
+    let (forced, plain) = (
+        probs(&f["defenders"][0]["probs"]),
+        probs(&f["defenders"][0]["probs_plain"]),
+    );
+    assert!(forced[tag] > plain[tag], "forced {forced:?} plain {plain:?}");
+    assert!(f["defenders"][1]["probs_plain"].is_null());
+    // Previewing the value already forced gives exactly the frame's distribution.
+    c.send(&json!({"type": "preview", "defender": 0, "concept": "range", "opponent": 0}))
+        .await
+        .unwrap();
+    let p = c.recv_type("preview", T).await.unwrap();
+    let same = probs(&p["options"][1]["probs"]);
+    for (a, b) in same.iter().zip(&forced) {
+        assert!((a - b).abs() < 1e-6, "{same:?} vs {forced:?}");
+    }
+    c.close().await;
+    s.shutdown().await;
+}
+
+#[tokio::test]
+async fn stepping_an_ended_episode_says_so_and_batches_name_their_episode() {
+    let s = server().await;
+    let (mut c, hello, _) = open(&s).await;
+    let ep = episode_on(&mut c, &hello, "hard", 4).await;
+    c.send(&json!({"type": "control", "action": "play", "speed": 30}))
+        .await
+        .unwrap();
+    c.recv_until(Duration::from_secs(60), |m| {
+        m["type"] == "frame" && !m["outcome"].is_null()
+    })
+    .await
+    .unwrap();
+    c.send(&json!({"type": "control", "action": "step"}))
+        .await
+        .unwrap();
+    let e = c.recv_type("error", T).await.unwrap();
+    assert_eq!(e["code"], "unsupported");
+    assert!(e["message"].as_str().unwrap().contains("ended"), "{e}");
+    c.send(&json!({"type": "override", "defender": 1, "concept": "target", "value": 1}))
+        .await
+        .unwrap();
+    c.send(&json!({"type": "batch", "episodes": 4, "seed": 9}))
+        .await
+        .unwrap();
+    let r = c.recv_type("batch_result", Duration::from_secs(60)).await.unwrap();
+    assert_eq!(r["episode"], ep["episode"]);
+    assert_eq!(r["model"], ep["model"]);
+    assert_eq!(r["intervention"], "defender 2: target = opponent 2");
+    c.close().await;
+    s.shutdown().await;
+}

@@ -10,7 +10,7 @@
 //! model is least sure of, or k at random.
 
 use crate::lstm::LstmState;
-use crate::model::{ConceptPolicy, Intervention};
+use crate::model::{ConceptPolicy, Encoded, Intervention};
 use burn::tensor::activation::softmax;
 use burn::tensor::{Device, Tensor, TensorData};
 use intervene_sim::rng::{derive_seed, Rng};
@@ -222,6 +222,9 @@ pub struct AgentStep {
     /// 1 where a node was forced this step, by an operator override or the oracle: the mask the
     /// policy's intervention applied, `[n_defenders * j]`.
     pub forced: Vec<f32>,
+    /// Where anything was forced: the action probabilities the same state gives without any
+    /// intervention (one more pass through the heads), `[n_defenders * 6]`; empty otherwise.
+    pub probs_plain: Vec<f32>,
 }
 
 /// A policy playing one env's defenders.
@@ -232,6 +235,8 @@ pub struct PolicyAgent {
     n_defenders: usize,
     state: LstmState,
     episode_start: bool,
+    /// The last step's halfway point and the nodes forced in it, for what-if previews.
+    last: Option<(Encoded, NodeOverrides)>,
 }
 
 impl PolicyAgent {
@@ -245,7 +250,51 @@ impl PolicyAgent {
             n_defenders,
             state,
             episode_start: true,
+            last: None,
         }
+    }
+
+    /// What-if: the action probabilities defender row `row` would have had at the last step with
+    /// each of `options` forced on top of what was forced then (`(node, value)` pairs of the
+    /// row), from the same state: the heads run once for all options, nothing is re-encoded and
+    /// the agent's state does not change. `None` before the first step.
+    pub fn preview(&self, row: usize, options: &[Vec<(usize, f32)>]) -> Option<Vec<Vec<f32>>> {
+        let (encoded, forced) = self.last.as_ref()?;
+        let j = self.policy.schema().len();
+        let k = options.len();
+        if k == 0 || row >= self.n_defenders {
+            return Some(Vec::new());
+        }
+        let mut mask = Vec::with_capacity(k * j);
+        let mut values = Vec::with_capacity(k * j);
+        for option in options {
+            let (mut m, mut v) = if forced.mask.is_empty() {
+                (vec![0.0; j], vec![0.0; j])
+            } else {
+                (
+                    forced.mask[row * j..(row + 1) * j].to_vec(),
+                    forced.values[row * j..(row + 1) * j].to_vec(),
+                )
+            };
+            for &(i, x) in option {
+                m[i] = 1.0;
+                v[i] = x;
+            }
+            mask.extend(m);
+            values.extend(v);
+        }
+        let intervention = (j > 0).then(|| Intervention {
+            mask: Tensor::from_data(TensorData::new(mask, [k, j]), &self.device),
+            values: Tensor::from_data(TensorData::new(values, [k, j]), &self.device),
+        });
+        let out = self
+            .policy
+            .heads(encoded.repeat_row(row, k), intervention.as_ref());
+        let probs: Vec<f32> = softmax(out.logits, 1)
+            .into_data()
+            .try_to_vec()
+            .expect("f32 probabilities");
+        Some(probs.chunks_exact(Action::COUNT).map(<[f32]>::to_vec).collect())
     }
 
     /// The policy.
@@ -361,6 +410,17 @@ impl PolicyAgent {
                     &self.device,
                 ),
             });
+        let probs_plain: Vec<f32> = match &intervention {
+            Some(_) => softmax(self.policy.heads(encoded.clone(), None).logits, 1)
+                .into_data()
+                .try_to_vec()
+                .expect("f32 probabilities"),
+            None => Vec::new(),
+        };
+        self.last = Some((
+            encoded.clone(),
+            combined.clone().unwrap_or_else(|| NodeOverrides::none(rows, j)),
+        ));
         let out = self.policy.heads(encoded, intervention.as_ref());
         self.state = out.state;
         let probs: Vec<f32> = softmax(out.logits, 1)
@@ -400,6 +460,7 @@ impl PolicyAgent {
                     oracle: lane(&truth, e, j),
                     valid: lane(&valid, e, j),
                     forced: lane(&forced, e, j),
+                    probs_plain: lane(&probs_plain, e, k),
                 }
             })
             .collect()

@@ -304,6 +304,22 @@ pub struct Encoded {
     pub state: LstmState,
 }
 
+impl Encoded {
+    /// Row `row` repeated `times` times: the same halfway point for several interventions (a
+    /// what-if preview runs the heads once for each).
+    pub fn repeat_row(&self, row: usize, times: usize) -> Encoded {
+        let rep = |t: &Tensor<2>| Tensor::cat(vec![t.clone().narrow(0, row, 1); times], 0);
+        Encoded {
+            z: rep(&self.z),
+            predicted: self.predicted.as_ref().map(rep),
+            state: LstmState {
+                hidden: rep(&self.state.hidden),
+                cell: rep(&self.state.cell),
+            },
+        }
+    }
+}
+
 /// What one forward pass gives a trainer or a viewer.
 #[derive(Clone, Debug)]
 pub struct Output {

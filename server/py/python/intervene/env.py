@@ -1,0 +1,239 @@
+"""The tag game as a PettingZoo ``ParallelEnv``: the learning defenders are the agents.
+
+The attackers are the simulator's scripts (left / right sweep, random), so only defenders are
+agents: ``defender_0`` .. ``defender_{n-1}``. Spaces are Gymnasium spaces: observations are
+``Box(float32, (7 * n_agents,))`` in the configured frame (game.md section 6), actions are
+``Discrete(6)`` (noop, forward, backward, rotate_left, rotate_right, tag).
+
+Episodes: a defender that is tagged is terminated that step and leaves ``agents``; when the
+attackers reach the fort or are all tagged, every remaining defender is terminated; at the step
+limit (a defenders' win) they are truncated, as Gymnasium's time limits are. Rewards are the
+simulator's per-defender R (paper appendix B).
+
+``infos[agent]`` holds the oracle's concepts in the full layout (``concepts``, 5n + 3 floats)
+with their mask (``concept_mask``: 0 where a concept is a tagged agent's constant), the reward
+terms, the attackers' strategy, the episode's outcome once it has one, and ``concept_schema``
+(the layout as a dict, one shared object; also ``env.concept_schema``).
+
+Seeding follows Gymnasium: ``reset(seed=s)`` re-seeds ``np_random`` and the episode;
+``reset()`` without a seed draws the next episode's seed from ``np_random``, so a seeded first
+reset fixes every later episode. ``seed=`` at construction is the seed of the first reset when it
+passes none.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any, Optional
+
+import numpy as np
+from gymnasium import spaces
+from gymnasium.utils import seeding
+from pettingzoo import ParallelEnv
+
+from . import _core
+
+__all__ = ["TagParallelEnv", "parallel_env", "ACTION_NAMES", "REWARD_TERMS"]
+
+ACTION_NAMES: tuple = tuple(_core.ACTION_NAMES)
+REWARD_TERMS = ("orientation", "miss", "tagged", "lose", "tag", "win")
+_SEED_LIMIT = 2**63
+
+
+def _check_seed(seed: Any, what: str) -> Optional[int]:
+    if seed is None:
+        return None
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+        raise TypeError(f"{what} must be an int or None, got {type(seed).__name__}")
+    seed = int(seed)
+    if seed < 0:
+        raise ValueError(f"{what} must be a non-negative int, got {seed}")
+    return seed
+
+
+def _check_str(value: Any, what: str) -> str:
+    if not isinstance(value, str):
+        raise TypeError(f"{what} must be a str, got {type(value).__name__}")
+    return value
+
+
+class TagParallelEnv(ParallelEnv):
+    """The defenders of one tag game, stepped together (see the module doc)."""
+
+    metadata = {"name": "intervene_tag_v0", "render_modes": ["ansi"], "is_parallelizable": True}
+
+    def __init__(
+        self,
+        teams: str = "2v2",
+        profile: str = "sim",
+        severity: Optional[float] = None,
+        observation_frame: str = "egocentric",
+        seed: Optional[int] = None,
+        strategy: str = "sampled",
+        render_mode: Optional[str] = None,
+    ):
+        _check_str(teams, "teams")
+        _check_str(profile, "profile")
+        _check_str(observation_frame, "observation_frame")
+        _check_str(strategy, "strategy")
+        if severity is not None:
+            if isinstance(severity, bool) or not isinstance(severity, (int, float, np.floating, np.integer)):
+                raise TypeError(f"severity must be a number or None, got {type(severity).__name__}")
+            severity = float(severity)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode {render_mode!r} is not supported (expected None or 'ansi')")
+        self._default_seed = _check_seed(seed, "seed")
+        self._game = _core.Game(teams, profile, severity, observation_frame, strategy)
+        self.render_mode = render_mode
+        self.teams = teams
+        self.profile = profile
+        self.severity = severity
+        self.observation_frame = observation_frame
+        nd, ol = self._game.n_defenders, self._game.obs_len
+        self.possible_agents = [f"defender_{d}" for d in range(nd)]
+        self.agents: list = []
+        self._index = {a: d for d, a in enumerate(self.possible_agents)}
+        low = np.full(ol, -np.inf, dtype=np.float32)
+        high = np.full(ol, np.inf, dtype=np.float32)
+        # Every agent block starts with its alive flag.
+        low[0::7], high[0::7] = 0.0, 1.0
+        self._obs_space = spaces.Box(low, high, dtype=np.float32)
+        self.observation_spaces = {a: self._obs_space for a in self.possible_agents}
+        self.action_spaces = {a: spaces.Discrete(_core.ACTION_COUNT) for a in self.possible_agents}
+        self.concept_schema: dict = json.loads(self._game.schema_json)
+        self.config: dict = json.loads(self._game.config_json)
+        self.max_steps: int = self._game.max_steps
+        self.np_random, self.np_random_seed = seeding.np_random(self._default_seed)
+        self._seeded_once = False
+        self._actions = np.zeros(nd, dtype=np.int64)
+        self._ended = True
+
+    def observation_space(self, agent: str) -> spaces.Box:
+        return self.observation_spaces[self._agent_check(agent)]
+
+    def action_space(self, agent: str) -> spaces.Discrete:
+        return self.action_spaces[self._agent_check(agent)]
+
+    def _agent_check(self, agent: Any) -> str:
+        if agent not in self._index:
+            raise ValueError(f"unknown agent {agent!r}; the agents are {self.possible_agents}")
+        return agent
+
+    def reset(self, seed: Optional[int] = None, options: Optional[dict] = None):
+        seed = _check_seed(seed, "seed")
+        if seed is None and not self._seeded_once and self._default_seed is not None:
+            seed = self._default_seed
+        if seed is not None:
+            self.np_random, self.np_random_seed = seeding.np_random(seed)
+        self._seeded_once = True
+        episode_seed = int(self.np_random.integers(0, _SEED_LIMIT))
+        self._game.reset(episode_seed)
+        self.agents = list(self.possible_agents)
+        self._ended = False
+        obs, concepts, masks, _rewards, alive = self._game.arrays()
+        infos = self._infos(concepts, masks, self._game.reward_terms(), alive, None, self.agents)
+        return {a: obs[self._index[a]] for a in self.agents}, infos
+
+    def step(self, actions: dict):
+        if self._ended or not self.agents:
+            raise RuntimeError("step() called after the episode ended; call reset() first")
+        if not isinstance(actions, dict):
+            raise TypeError(f"actions must be a dict of agent name to action, got {type(actions).__name__}")
+        self._actions.fill(0)
+        for agent, action in actions.items():
+            if agent not in self._index:
+                raise ValueError(f"action for unknown agent {agent!r}; the agents are {self.possible_agents}")
+            if agent not in self.agents:
+                raise ValueError(f"action for agent {agent!r}, which is done (tagged) this episode")
+            self._actions[self._index[agent]] = self._action_value(agent, action)
+        missing = [a for a in self.agents if a not in actions]
+        if missing:
+            raise ValueError(f"missing actions for {missing}; every agent in env.agents acts each step")
+        outcome = self._game.step(self._actions)
+        obs, concepts, masks, rewards, alive = self._game.arrays()
+        live = self.agents
+        obs_d = {a: obs[self._index[a]] for a in live}
+        rew_d = {a: float(rewards[self._index[a]]) for a in live}
+        truncated = outcome == "time_limit"
+        term_d = {a: (outcome is not None and not truncated) or not bool(alive[self._index[a]]) for a in live}
+        trunc_d = {a: truncated for a in live}
+        infos = self._infos(concepts, masks, self._game.reward_terms(), alive, outcome, live)
+        self.agents = [a for a in live if not (term_d[a] or trunc_d[a])]
+        self._ended = outcome is not None
+        return obs_d, rew_d, term_d, trunc_d, infos
+
+    @staticmethod
+    def _action_value(agent: str, action: Any) -> int:
+        if isinstance(action, np.ndarray):
+            if action.shape not in ((), (1,)):
+                raise ValueError(f"action for {agent!r} must be one integer, got an array of shape {action.shape}")
+            action = action.reshape(()).item()
+        if isinstance(action, bool) or not isinstance(action, (int, np.integer)):
+            raise TypeError(f"action for {agent!r} must be an int in 0..{_core.ACTION_COUNT}, got {action!r}")
+        action = int(action)
+        if not 0 <= action < _core.ACTION_COUNT:
+            raise ValueError(
+                f"action {action} for {agent!r} is out of range: actions are 0..{_core.ACTION_COUNT - 1} "
+                f"({', '.join(ACTION_NAMES)})"
+            )
+        return action
+
+    def _infos(self, concepts, masks, terms, alive, outcome, agents) -> dict:
+        strategy = self._game.strategy
+        infos = {}
+        for a in agents:
+            d = self._index[a]
+            infos[a] = {
+                "concepts": concepts[d],
+                "concept_mask": masks[d],
+                "reward_terms": dict(zip(REWARD_TERMS, map(float, terms[d]))),
+                "alive": bool(alive[d]),
+                "strategy": strategy,
+                "outcome": outcome,
+                "concept_schema": self.concept_schema,
+            }
+        return infos
+
+    def render(self):
+        if self.render_mode is None:
+            return None
+        lines = [f"step {self._game.steps}/{self.max_steps} strategy {self._game.strategy} outcome {self._game.outcome}"]
+        nd = self._game.n_defenders
+        for i, (x, y, _vx, _vy, h, alive) in enumerate(self._game.bodies()):
+            who = f"defender_{i}" if i < nd else f"attacker_{i - nd}"
+            lines.append(f"{who:12s} x={x:+.3f} y={y:+.3f} heading={h:+.3f} {'alive' if alive else 'tagged'}")
+        return "\n".join(lines)
+
+    def close(self):
+        pass
+
+    @property
+    def steps(self) -> int:
+        """Steps taken this episode."""
+        return self._game.steps
+
+    @property
+    def outcome(self) -> Optional[str]:
+        """How the episode ended (fort_reached, all_tagged, time_limit), once it has."""
+        return self._game.outcome
+
+
+def parallel_env(
+    teams: str = "2v2",
+    profile: str = "sim",
+    severity: Optional[float] = None,
+    observation_frame: str = "egocentric",
+    seed: Optional[int] = None,
+    strategy: str = "sampled",
+    render_mode: Optional[str] = None,
+) -> TagParallelEnv:
+    """The tag game's defenders as a PettingZoo ``ParallelEnv`` (see the module doc).
+
+    - ``teams``: ``"2v2"``, ``"3v3"``, ``"5v5"`` or any ``DvA`` with 1 to 16 per team;
+    - ``profile``: ``"sim"`` or ``"real"`` (the shifted stand-in for the robots);
+    - ``severity``: reality's severity in [0, 2] (0 = sim, 1 = real), overriding the profile's;
+    - ``observation_frame``: ``"egocentric"`` or ``"world"`` (FortAttack's);
+    - ``seed``: the first reset's seed when it is given none;
+    - ``strategy``: ``"sampled"`` (the paper's mix) or one of ``left``, ``right``, ``random``.
+    """
+    return TagParallelEnv(teams, profile, severity, observation_frame, seed, strategy, render_mode)
