@@ -8,83 +8,20 @@
 // Plain node script: prints one line per check, "N passed, N failed" at the end, and exits non-zero
 // with the reason on the first failure (no wait is longer than 15 s).
 
-import { chromium } from 'playwright-core';
 import path from 'node:path';
 import fs from 'node:fs';
 import { fileURLToPath } from 'node:url';
+import { BASE, TOKEN, WAIT, check, launch, pageErrors, run, snapshot, waitFor } from './harness.mjs';
 
 const here = path.dirname(fileURLToPath(import.meta.url));
-const BASE = (process.env.INTERVENE_URL || 'http://127.0.0.1:8765').replace(/\/+$/, '');
-const TOKEN = process.env.INTERVENE_TOKEN || '';
 const SCREENSHOT = path.resolve(process.env.SCREENSHOT || path.join(here, 'dashboard.png'));
-const CHROMIUM = process.env.CHROMIUM || '/usr/bin/chromium';
-const WAIT = 15000;
-
-let passed = 0;
-let failed = 0;
-const pageErrors = [];
-const consoleErrors = [];
-
-class CheckFailed extends Error {}
-
-function log(s) {
-  process.stdout.write(`${s}\n`);
-}
-
-async function check(name, fn) {
-  try {
-    const note = await fn();
-    passed++;
-    log(`ok ${passed} - ${name}${typeof note === 'string' && note ? ` (${note})` : ''}`);
-  } catch (e) {
-    failed++;
-    log(`not ok ${passed + failed} - ${name}`);
-    throw new CheckFailed(`${name}: ${e.message.split('\n')[0]}`);
-  }
-}
-
-/** Waits until fn(arg) in the page is truthy; the error names what was awaited and what was seen. */
-async function waitFor(page, what, fn, arg, describe) {
-  try {
-    const handle = await page.waitForFunction(fn, arg, { timeout: WAIT, polling: 50 });
-    return await handle.jsonValue();
-  } catch (e) {
-    let seen = '';
-    if (describe) {
-      try {
-        seen = `; seen: ${JSON.stringify(await page.evaluate(describe, arg))}`;
-      } catch {
-        /* the page may be gone */
-      }
-    }
-    throw new Error(`timed out after ${WAIT / 1000} s waiting for ${what}${seen}`);
-  }
-}
 
 const stepOf = (id) => page.evaluate((id) => Number(document.getElementById(id).dataset.step), id);
-const snapshot = () => ({
-  status: document.getElementById('status')?.textContent,
-  mainStep: document.getElementById('arena-main')?.dataset.step,
-  twinStep: document.getElementById('arena-twin')?.dataset.step,
-  outcome: document.getElementById('arena-main')?.dataset.outcome,
-  episode: document.body.dataset.episode,
-  toasts: [...document.querySelectorAll('[data-testid=toast]')].map((t) => t.textContent),
-});
 
-let browser;
 let page;
 
 async function main() {
-  if (!fs.existsSync(CHROMIUM)) throw new CheckFailed(`no browser at ${CHROMIUM} (apt-get install -y chromium)`);
-  browser = await chromium.launch({
-    executablePath: CHROMIUM,
-    args: ['--headless', '--no-sandbox', '--disable-gpu', '--disable-quic', '--no-first-run', '--disable-background-networking', '--disable-component-update', '--disable-sync'],
-  });
-  page = await browser.newPage({ viewport: { width: 1600, height: 1000 } });
-  page.on('pageerror', (e) => pageErrors.push(e.message));
-  page.on('console', (m) => {
-    if (m.type() === 'error') consoleErrors.push(m.text());
-  });
+  ({ page } = await launch({ width: 1600, height: 1000 }));
 
   const url = `${BASE}/${TOKEN ? `?token=${encodeURIComponent(TOKEN)}` : ''}`;
   await check(`page loads from ${BASE}`, async () => {
@@ -378,25 +315,4 @@ async function main() {
   });
 }
 
-let code = 0;
-try {
-  await main();
-} catch (e) {
-  code = 1;
-  log(`FAILED: ${e instanceof CheckFailed ? e.message : e.stack || e}`);
-  if (pageErrors.length) log(`page errors: ${pageErrors.join(' | ')}`);
-  if (consoleErrors.length) log(`console errors: ${consoleErrors.slice(0, 10).join(' | ')}`);
-  if (page) {
-    const failShot = SCREENSHOT.replace(/\.png$/, '') + '-failure.png';
-    try {
-      await page.screenshot({ path: failShot, fullPage: true });
-      log(`screenshot of the failure: ${failShot}`);
-    } catch {
-      /* ignore */
-    }
-  }
-} finally {
-  if (browser) await browser.close().catch(() => {});
-}
-log(`${passed} passed, ${failed} failed`);
-process.exit(code);
+await run(main, SCREENSHOT.replace(/\.png$/, '') + '-failure.png');

@@ -155,6 +155,7 @@ const BUILD = {
   unfork: () => P.unfork(),
   seek: (m) => P.seek(m.step),
   batch: (m) => P.batch(m.episodes, m.seed),
+  preview: (m) => P.preview(withoutType(m)),
 };
 
 test('every client message type has a constructor and a fixture', () => {
@@ -266,6 +267,11 @@ test('messages of the wrong shape are refused before sending', () => {
     () => P.newEpisode({ severity: NaN }),
     () => P.newEpisode({ severity: '1' }),
     () => P.batch(1.5),
+    () => P.preview({ concept: 'range', opponent: 0 }),
+    () => P.preview({ defender: -1, concept: 'strategy' }),
+    () => P.preview({ defender: 0, concept: '' }),
+    () => P.preview({ defender: 0, concept: 'range', opponent: 0.5 }),
+    () => P.validateClient({ type: 'preview', defender: 0, concept: 'strategy', value: 'left' }),
     () => P.encodeClient(P.fork(), 5),
   ];
   for (const f of bad) assert.throws(f, P.ProtocolError, f.toString());
@@ -301,6 +307,59 @@ test('server messages are checked', () => {
       '"arena":{"x_bounds":[-1,1],"y_bounds":[-0.8,0.8],"fort_center":[0,0.8],"fort_radius":0.15,"agent_radius":0.05,"tag_range":0.8,"tag_half_angle":0.628,"max_steps":100}}',
   );
   assert.equal(ep.seed_exact, '12345678901234567890');
+});
+
+/** A server fixture of this type, parsed, with `change` applied, as text. */
+function serverFixture(type, change = () => {}) {
+  const found = fixtures('server').find(([, , m]) => m.type === type);
+  assert.ok(found, `a server fixture of type ${type}`);
+  const m = JSON.parse(found[1]);
+  change(m);
+  return JSON.stringify(m);
+}
+
+test('a frame’s probs_plain is a list of numbers or null', () => {
+  const withPlain = (v) => serverFixture('frame', (m) => (m.defenders[0].probs_plain = v));
+  assert.equal(P.parseServer(withPlain(null)).defenders[0].probs_plain, null);
+  assert.deepEqual(P.parseServer(withPlain([0.5, 0.5, 0, 0, 0, 0])).defenders[0].probs_plain, [0.5, 0.5, 0, 0, 0, 0]);
+  assert.throws(() => P.parseServer(withPlain('none')), /probs_plain/);
+  assert.throws(() => P.parseServer(withPlain([0.5, 'x'])), /probs_plain/);
+});
+
+test('a batch result names its episode and model', () => {
+  const r = P.parseServer(serverFixture('batch_result', (m) => Object.assign(m, { episode: 3, model: 'hard-2v2' })));
+  assert.equal(r.episode, 3);
+  assert.equal(r.model, 'hard-2v2');
+  assert.throws(() => P.parseServer(serverFixture('batch_result', (m) => (m.model = 2))), /model/);
+  assert.throws(() => P.parseServer(serverFixture('batch_result', (m) => (m.episode = -1))), /episode/);
+});
+
+test('a preview answer is checked', () => {
+  const probs = [0.1, 0.2, 0.3, 0.2, 0.1, 0.1];
+  const answer = {
+    type: 'preview',
+    episode: 2,
+    step: 7,
+    defender: 0,
+    concept: 'range',
+    opponent: 1,
+    options: [
+      { value: false, label: 'out of range', probs },
+      { value: true, label: 'in range', probs },
+    ],
+  };
+  assert.deepEqual(P.parseServer(JSON.stringify(answer)), answer);
+  const strategy = { ...answer, concept: 'strategy', opponent: null, options: [{ value: 'left', label: 'left', probs }] };
+  assert.deepEqual(P.parseServer(JSON.stringify(strategy)), strategy);
+  const bad = [
+    { ...answer, options: undefined },
+    { ...answer, options: [{ value: true, label: 'in range' }] },
+    { ...answer, options: [{ value: true, probs }] },
+    { ...answer, options: [{ label: 'in range', probs }] },
+    { ...answer, step: 'now' },
+    { ...answer, opponent: -1 },
+  ];
+  for (const m of bad) assert.throws(() => P.parseServer(JSON.stringify(m)), P.ProtocolError, JSON.stringify(m));
 });
 
 test('a schema group without what the panels need is refused', () => {

@@ -1,8 +1,10 @@
 #!/usr/bin/env bash
-# Browser end-to-end test: starts `intervene serve`, runs e2e.mjs in headless Chromium, stops the server.
-#   INTERVENE_BIN  the program (default: target/release/intervene under the repository root)
-#   PORT           the port to serve on (default 8765)
-#   SCREENSHOT     where e2e.mjs saves its screenshot (default tests/browser/dashboard.png)
+# Browser end-to-end tests: starts `intervene serve`, runs e2e.mjs and then e2e-researcher.mjs in
+# headless Chromium, stops the server.
+#   INTERVENE_BIN      the program (default: target/release/intervene under the repository root)
+#   PORT               the port to serve on (default 8765)
+#   SCREENSHOT         where e2e.mjs saves its screenshot (default tests/browser/dashboard.png)
+#   README_SCREENSHOT  if set, where e2e-researcher.mjs saves the README's picture (docs/dashboard.png)
 set -u
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 root="$(cd "$here/../.." && pwd)"
@@ -54,6 +56,10 @@ fi
 
 INTERVENE_URL="$url" node "$here/e2e.mjs"
 status=$?
+if [ "$status" -eq 0 ]; then
+  INTERVENE_URL="$url" node "$here/e2e-researcher.mjs"
+  status=$?
+fi
 if [ "$status" -ne 0 ]; then
   echo "run.sh: the browser test failed; the server's output:" >&2
   tail -n 40 "$log" >&2

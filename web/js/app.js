@@ -16,6 +16,8 @@ import { OverridesPanel } from './overrides.js';
 import { DefenderPanel } from './concepts.js';
 import { BatchPanel } from './batch.js';
 import { installKeyboard } from './keyboard.js';
+import { ArenaSummary } from './summary.js';
+import { UrlSync } from './urlstate.js';
 
 const toasts = new Toasts($('toasts'));
 const notify = (code, message, opts) => toasts.show(code, message, opts);
@@ -27,14 +29,18 @@ store.on('hello', (m) => socket.ready(m.limits));
 store.on('error', (m) => notify(m.code, m.message));
 
 const controls = new Controls({ store, send, notify });
-const panes = new Panes(store);
+// A defender is selected from the roster or from an arena: both show it.
+let defenders = null;
+const panes = new Panes(store, { onSelect: (d) => defenders.select(d) });
 const timeline = new Timeline({ store, send });
 const twin = new TwinPanel({ store, send });
 const errors = new ErrorsPanel(store);
-const defenders = new DefenderPanel({ store, send });
+defenders = new DefenderPanel({ store, send, onSelect: (d) => panes.setSelected(d) });
+const summary = new ArenaSummary(store);
 new OraclePanel({ store, send });
 new OverridesPanel({ store, send });
 new BatchPanel({ store, send, notify });
+new UrlSync({ store, send, notify });
 
 const render = coalesced(() => {
   panes.render();
@@ -43,6 +49,7 @@ const render = coalesced(() => {
   defenders.render();
   twin.render();
   errors.render();
+  summary.render();
 });
 store.on('frame', render);
 store.on('forked', render);
@@ -55,7 +62,7 @@ installKeyboard({
 });
 
 // For debugging from the console, and for the browser test.
-window.intervene = { state: store.state, store, socket, send, P };
+window.intervene = { state: store.state, store, socket, send, P, panes, defenders };
 
 errors.render();
 socket.connect();

@@ -1,17 +1,33 @@
 // The defender cards (#defenders): one per defender, with the action distribution, and for every
 // concept group of the episode's schema the predicted, oracle and applied values, with controls
 // to force them: a row per choice of a discrete group, a slider over a continuous group's bounds.
+// The action distribution shows, besides the policy's (with the intervention), the distribution
+// without it on the same state (`probs_plain`, when something was forced), the twin's (when
+// forked) and the what-if preview of the option under the pointer (preview.js).
+// Above the cards, the roster (roster.js) shows every defender at a glance; it, or a click on a
+// defender in the arena, selects the one whose card is shown.
 // Titles, labels, values, id keys and bounds all come from the schema (web/js/schema.js); nothing
 // here knows a concept by name.
 //
-//   new DefenderPanel({ store, send }).render(); // render() after frames
+//   const panel = new DefenderPanel({ store, send });
+//   panel.render();  // after frames
+//   panel.select(d); // show defender d's card
 
 import * as P from './protocol.js';
 import { $, h, clear, fmt, setText } from './dom.js';
 import { choiceIndex, groupsOf } from './schema.js';
+import { ConceptMatrix } from './roster.js';
+import { PreviewController } from './preview.js';
 
 function pct(v) {
   return `${Math.max(0, Math.min(1, v)) * 100}%`;
+}
+
+/** Total variation distance between two distributions. */
+export function totalVariation(p, q) {
+  let sum = 0;
+  for (let i = 0; i < Math.max(p.length, q.length); i++) sum += Math.abs((p[i] ?? 0) - (q[i] ?? 0));
+  return sum / 2;
 }
 
 /** A bar that grows from the centre of its track towards -1 (left) or +1 (right). */
@@ -32,7 +48,8 @@ export class DefenderCard {
    * @param {number} d defender index
    * @param {object} schema the episode's concept schema
    * @param {string[]} actions action names (hello.actions)
-   * @param {object} cb callbacks: override(d, concept, opponent, value), clear(d, concept, opponent), clearDefender(d)
+   * @param {object} cb callbacks: override(d, concept, opponent, value), clear(d, concept, opponent),
+   *   clearDefender(d), hover(d, group, pick) and leave() (the what-if preview)
    */
   constructor(d, schema, actions, cb) {
     this.d = d;
@@ -53,6 +70,11 @@ export class DefenderCard {
     this.valueEl = h('span', { class: 'value', title: 'Value estimate' }, 'V –');
     this.rewardEl = h('span', { class: 'reward', title: 'Reward of the last step' }, 'r –');
     this.tvEl = h('span', { class: 'tv hidden', title: 'Total variation distance between the twins’ action distributions' }, '');
+    this.plainTvEl = h(
+      'span',
+      { class: 'plain-tv hidden', title: 'Total variation distance between the action distribution with the intervention and without it, on the same state', dataset: { testid: `plain-tv-${d}` } },
+      '',
+    );
     const clearAll = h(
       'button',
       { class: 'small ghost', title: `Clear every override of defender ${d + 1}`, dataset: { testid: `clear-defender-${d}` }, onclick: () => this.cb.clearDefender(d) },
@@ -67,26 +89,35 @@ export class DefenderCard {
       this.valueEl,
       this.rewardEl,
       this.tvEl,
+      this.plainTvEl,
       h('span', { class: 'spacer' }),
       clearAll,
     );
     this.clearDefenderBtn = clearAll;
 
-    // Action distribution.
+    // Action distribution: with the intervention (the bar), without it on the same state (the
+    // line under the bar and the second number), the twin's (dashed) and the what-if (hatched).
     this.actionRows = this.actions.map((name, i) => {
       const fill = h('div', { class: 'fill' });
+      const plain = h('div', { class: 'plain-fill hidden', dataset: { testid: `plain-${d}-${name}`, value: '' } });
       const ghost = h('div', { class: 'ghost-fill hidden' });
+      const preview = h('div', { class: 'preview-fill hidden', dataset: { testid: `preview-${d}-${name}`, value: '' } });
       const pctEl = h('span', { class: 'num' }, '–');
+      const plainPct = h('span', { class: 'num plain-pct', title: 'without the intervention, same state' }, '');
       const row = h(
         'div',
         { class: 'act-row', dataset: { testid: `prob-${d}-${name}` } },
         h('span', { class: 'act-name' }, name.replace('_', ' ')),
-        h('div', { class: 'bar act-bar' }, fill, ghost),
+        h('div', { class: 'bar act-bar' }, fill, plain, ghost, preview),
         pctEl,
+        plainPct,
       );
-      return { row, fill, ghost, pctEl, i };
+      return { row, fill, plain, ghost, preview, pctEl, plainPct, i };
     });
-    const actionsBox = h('div', { class: 'actions-box' }, this.actionRows.map((r) => r.row));
+    // The caption keeps its line when empty, so that showing a preview moves nothing under the pointer.
+    this.hint = this.schema && this.schema.concepts.length ? 'hover an option: what the policy would do' : '';
+    this.previewCaption = h('div', { class: 'preview-caption hidden', dataset: { testid: `preview-caption-${d}` }, 'aria-live': 'polite' }, this.hint);
+    const actionsBox = h('div', { class: 'actions-box' }, this.actionRows.map((r) => r.row), this.previewCaption);
 
     const body = [header, actionsBox];
     if (this.schema && this.schema.concepts.length > 0) {
@@ -140,9 +171,15 @@ export class DefenderCard {
         'button',
         {
           class: 'node-row',
-          title: `${full}: click to force`,
+          title: `${full}: click to force (hover: what the policy would do)`,
+          'aria-pressed': 'false',
+          'aria-label': `Defender ${d + 1}, ${g.label}: ${choice.label}`,
           dataset: { testid: `override-${id}`, concept: g.concept, node: String(g.offset + k) },
           onclick: () => this.clickDiscrete(g, k),
+          onpointerenter: () => this.cb.hover(d, g, { k }),
+          onpointerleave: () => this.cb.leave(),
+          onfocus: () => this.cb.hover(d, g, { k }),
+          onblur: () => this.cb.leave(),
         },
         h('span', { class: 'node-label' }, choice.label),
         h(
@@ -182,13 +219,29 @@ export class DefenderCard {
       max: String(hi),
       step: '0.01',
       value: '0',
-      title: `Force ${g.label} (${lo.toFixed(2)} … ${hi.toFixed(2)}${unit})`,
+      title: `Force ${g.label} (${lo.toFixed(2)} … ${hi.toFixed(2)}${unit}; hover: what the policy would do)`,
+      'aria-label': `Force ${g.label} of defender ${d + 1}${g.unit ? ` (${g.unit})` : ''}`,
       dataset: { testid: `override-${id}` },
     });
     const entry = { group: g, input, bars, applied, badge, valueEl, dragging: false, el: null };
+    // The value under the pointer: the thumb's travel is the track less the thumb (about 16 px).
+    const valueAt = (ev) => {
+      const rect = input.getBoundingClientRect();
+      const f = Math.max(0, Math.min(1, (ev.clientX - rect.left - 8) / Math.max(1, rect.width - 16)));
+      return lo + f * (hi - lo);
+    };
     input.addEventListener('pointerdown', () => (entry.dragging = true));
     input.addEventListener('pointerup', () => (entry.dragging = false));
-    input.addEventListener('input', () => setText(valueEl, Number(input.value).toFixed(2)));
+    input.addEventListener('pointermove', (ev) => {
+      if (!entry.dragging) this.cb.hover(d, g, { value: valueAt(ev) });
+    });
+    input.addEventListener('pointerleave', () => this.cb.leave());
+    input.addEventListener('focus', () => this.cb.hover(d, g, { value: Number(input.value) }));
+    input.addEventListener('blur', () => this.cb.leave());
+    input.addEventListener('input', () => {
+      setText(valueEl, Number(input.value).toFixed(2));
+      this.cb.hover(d, g, { value: Number(input.value) });
+    });
     input.addEventListener('change', () => {
       entry.dragging = false;
       this.cb.override(d, g.concept, g.opponent, Number(input.value));
@@ -241,6 +294,7 @@ export class DefenderCard {
       const on = !!held && choiceIndex(r.group, held.value) === r.k;
       r.el.classList.toggle('held', on);
       r.el.classList.toggle('once', on && held.mode === 'once');
+      r.el.setAttribute('aria-pressed', String(on));
     }
     for (const s of this.sliders) {
       const held = this.heldFor(s.group);
@@ -276,6 +330,9 @@ export class DefenderCard {
       this.tvEl.classList.remove('hidden');
       setText(this.tvEl, `TV ${fmt(tv, 2)}`);
     }
+    const plain = Array.isArray(v.probs_plain) ? v.probs_plain : null;
+    this.plainTvEl.classList.toggle('hidden', !plain);
+    if (plain) setText(this.plainTvEl, `Δ ${fmt(totalVariation(v.probs, plain), 2)}`);
     for (const r of this.actionRows) {
       const p = v.probs[r.i] ?? 0;
       r.fill.style.width = pct(p);
@@ -285,6 +342,16 @@ export class DefenderCard {
         r.ghost.classList.remove('hidden');
         r.ghost.style.width = pct(twin.probs[r.i] ?? 0);
       } else r.ghost.classList.add('hidden');
+      r.plain.classList.toggle('hidden', !plain);
+      if (plain) {
+        const q = plain[r.i] ?? 0;
+        r.plain.style.width = pct(q);
+        r.plain.dataset.value = String(q);
+        setText(r.plainPct, `${(q * 100).toFixed(0)}%`);
+      } else {
+        r.plain.dataset.value = '';
+        setText(r.plainPct, '');
+      }
     }
     for (const r of this.rows) {
       const n = r.group.offset + r.k;
@@ -324,29 +391,71 @@ export class DefenderCard {
       }
     }
   }
+
+  /**
+   * Shows a what-if preview in the action distribution (view: { label, probs, step, current }), or
+   * hides it (null).
+   */
+  showPreview(view) {
+    this.previewCaption.classList.toggle('hidden', !view);
+    this.el.dataset.preview = view ? view.label : '';
+    for (const r of this.actionRows) {
+      r.preview.classList.toggle('hidden', !view);
+      const q = view ? (view.probs[r.i] ?? 0) : null;
+      r.preview.dataset.value = view ? String(q) : '';
+      if (view) {
+        r.preview.style.width = pct(q);
+        r.preview.title = `what if ${view.label}: ${(q * 100).toFixed(0)}%`;
+      }
+    }
+    clear(this.previewCaption);
+    if (view) {
+      this.previewCaption.append(h('i', { class: 'sw preview' }), 'what if ', h('strong', {}, view.label), view.current ? '' : h('span', { class: 'muted' }, ` (step ${view.step})`));
+      this.previewCaption.title = this.actions.map((a, i) => `${a.replace('_', ' ')} ${((view.probs[i] ?? 0) * 100).toFixed(0)}%`).join(', ');
+    } else {
+      this.previewCaption.append(this.hint);
+      this.previewCaption.title = '';
+    }
+  }
 }
 
-/** The cards of the episode's defenders, and the legend of their bars (#legend). */
+/** The cards of the episode's defenders, the roster above them, and the legend of their bars (#legend). */
 export class DefenderPanel {
   /**
    * @param {object} o
    * @param {import('./store.js').Store} o.store
-   * @param {(build: object | (() => object)) => boolean} o.send
+   * @param {(build: object | (() => object), opts?: object) => boolean} o.send
+   * @param {(d: number) => void} [o.onSelect] told when the selected defender changes
    */
-  constructor({ store, send }) {
+  constructor({ store, send, onSelect }) {
     this.store = store;
     this.send = send;
+    this.onSelect = onSelect;
     this.root = $('defenders');
     this.legend = $('legend');
     /** "all defenders" and "once": how a click on a card forces. */
     this.allDefenders = $('all-defenders');
     this.once = $('once');
     this.cards = [];
+    /** The defender whose card is shown. */
+    this.selected = 0;
+    this.roster = new ConceptMatrix($('roster'), { prefix: 'roster', onSelect: (d) => this.select(d) });
+    this.preview = new PreviewController({
+      store,
+      send,
+      onShow: (d, view) => {
+        if (this.cards[d]) this.cards[d].showPreview(view);
+      },
+    });
     store.on('episode', (e) => {
       this.build(e);
       this.setOverrides(store.state.overrides);
     });
-    store.on('overrides', (m) => this.setOverrides(m));
+    store.on('overrides', (m) => {
+      this.setOverrides(m);
+      const f = store.state.latest.main;
+      if (f) this.roster.update(f, m);
+    });
   }
 
   build(e) {
@@ -368,6 +477,8 @@ export class DefenderPanel {
       clear: (d, concept, opponent) =>
         send(() => P.clearOverride({ defender: this.allDefenders.checked ? undefined : d, concept, opponent: opponent ?? undefined })),
       clearDefender: (d) => send(() => P.clearOverride({ defender: d })),
+      hover: (d, group, pick) => this.preview.hover(d, group, pick),
+      leave: () => this.preview.leave(),
     };
     clear(this.root);
     this.cards = [];
@@ -376,7 +487,19 @@ export class DefenderPanel {
       this.cards.push(card);
       this.root.append(card.el);
     }
+    this.roster.build(e.schema, n, hello ? hello.actions : []);
     this.legend.classList.toggle('hidden', !e.schema.concepts.length);
+    this.select(this.selected < n ? this.selected : 0);
+  }
+
+  /** Shows defender d's card (the others are hidden) and marks it in the roster. */
+  select(d) {
+    if (!this.cards[d]) return;
+    this.selected = d;
+    this.cards.forEach((card, i) => card.el.classList.toggle('hidden', i !== d));
+    this.roster.setSelected(d);
+    document.body.dataset.selected = String(d);
+    if (this.onSelect) this.onSelect(d);
   }
 
   setOverrides(m) {
@@ -401,5 +524,6 @@ export class DefenderPanel {
       const me = m.agents.find((a) => a.team === 'defender' && a.index === d);
       card.update(v, tv, twinView && s.forked ? twinView.action_tv[d] : null, m.rewards ? m.rewards[d] : undefined, me ? me.alive : true);
     });
+    this.roster.update(m, s.overrides);
   }
 }

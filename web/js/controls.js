@@ -4,7 +4,11 @@
 //
 //   const controls = new Controls({ store, send, notify });
 //   controls.newEpisode(); controls.togglePlay(); controls.step(); // also bound to the keyboard
-//   controls.render();                                            // after frames: the play button
+//   controls.render();                                            // after frames: play and step buttons
+//
+// Once the episode has ended (every pane), Play and Step are marked (`aria-disabled`, dimmed,
+// their title says why) and a click, or the key, says so in a toast instead of asking the server;
+// the server would answer with an `unsupported` error, which a toast shows too.
 
 import * as P from './protocol.js';
 import { $, h, clear, fmt, setText, fillSelect, offers } from './dom.js';
@@ -148,13 +152,18 @@ export class Controls {
     this.send(() => P.newEpisode({ model: ui.model.value || undefined, severity, strategy: ui.strategy.value || undefined, seed }));
   }
 
+  /** Says that the episode has ended, and shows its live end if a replay is on screen. */
+  ended() {
+    const s = this.store.state;
+    if (s.latest.main && !s.latest.main.live) this.store.showLive();
+    this.notify('ended', 'This episode has ended: start a new one (N), or scrub back to replay it.', { timeout: 4000 });
+  }
+
   togglePlay() {
     const { store } = this;
     const s = store.state;
     if (!s.playing && store.allEnded()) {
-      // Nothing left to play: back to the live end of the episode if a replay is on screen.
-      if (s.latest.main && !s.latest.main.live) store.showLive();
-      this.notify('ended', 'This episode has ended: start a new one (N), or scrub back to replay it.', { timeout: 4000 });
+      this.ended(); // nothing left to play
       return;
     }
     if (s.playing) {
@@ -164,13 +173,24 @@ export class Controls {
   }
 
   step() {
-    this.send(() => P.control('step'));
+    if (this.store.allEnded()) this.ended();
+    else this.send(() => P.control('step'));
   }
 
-  /** The play button follows the playback state. */
+  /** The play button follows the playback state; play and step are marked once the episode has ended. */
   render() {
+    const { play, step } = this.ui;
     const playing = this.store.state.playing;
-    this.ui.play.textContent = playing ? '❚❚ Pause' : '▶ Play';
-    this.ui.play.classList.toggle('active', playing);
+    play.textContent = playing ? '❚❚ Pause' : '▶ Play';
+    play.classList.toggle('active', playing);
+    const ended = !playing && this.store.allEnded();
+    for (const [button, title] of [
+      [play, 'Play / pause (Space)'],
+      [step, 'One step (S or →)'],
+    ]) {
+      button.classList.toggle('ended', ended);
+      button.setAttribute('aria-disabled', String(ended));
+      button.title = ended ? 'The episode has ended: start a new one (N)' : title;
+    }
   }
 }

@@ -19,6 +19,19 @@ export function describeOverride(schema, o) {
   return { what, value };
 }
 
+/** An override as its chip reads, such as "D1 · Range: opponent 2 = in range (once)" (counting from 1). */
+export function overrideText(schema, o) {
+  const { what, value } = describeOverride(schema, o);
+  return `D${o.defender + 1} · ${what} = ${value}${o.mode === 'once' ? ' (once)' : ''}`;
+}
+
+/** The oracle as its chip reads, such as "Oracle corrects: Target", or '' when it is off. */
+export function oracleText(schema, m) {
+  if (!m.oracle.length) return '';
+  const verb = m.oracle_mode === 'overwrite' ? 'Oracle overwrites' : 'Oracle corrects';
+  return `${verb}: ${m.oracle.map((c) => conceptTitle(schema, c)).join(', ')}`;
+}
+
 export class OverridesPanel {
   /**
    * @param {object} o
@@ -65,10 +78,7 @@ export class OverridesPanel {
         ),
       );
     }
-    if (m.oracle.length) {
-      const verb = m.oracle_mode === 'overwrite' ? 'Oracle overwrites' : 'Oracle corrects';
-      list.append(h('li', { class: 'oracle-chip' }, `${verb}: ${m.oracle.map((c) => conceptTitle(schema, c)).join(', ')}`));
-    }
+    if (m.oracle.length) list.append(h('li', { class: 'oracle-chip' }, oracleText(schema, m)));
     this.clearAll.disabled = !m.overrides.length && !m.oracle.length;
   }
 }

@@ -1,11 +1,18 @@
 // The arena panes: the main one and, while forked, the predicted twin beside it (#pane-twin),
-// each an ArenaView with its outcome in the caption. Sets `<body data-forked>` and the `forked` class.
+// each an ArenaView with its outcome in the caption, and under the twin its own concepts
+// (#twin-concepts, a ConceptMatrix of the twin's frame); the legend under the panes
+// (#arena-legend, its Target line shown only for a schema with a group that designates opponents).
+// A click on a defender in either arena selects it. Sets `<body data-forked>` and the `forked` class.
 //
-//   const panes = new Panes(store);
-//   panes.render(); // after frames: draws each pane's latest frame once
+//   const panes = new Panes(store, { onSelect: (d) => ... });
+//   panes.render();      // after frames: draws each pane's latest frame once
+//   panes.setSelected(d); // rings defender d
 
 import { ArenaView } from './arena.js';
 import { $, setText } from './dom.js';
+import { ConceptMatrix } from './roster.js';
+import { designatingGroup } from './schema.js';
+import * as P from './protocol.js';
 
 /** An outcome in words, such as "defenders win (all tagged)". */
 function outcomeText(o) {
@@ -15,10 +22,25 @@ function outcomeText(o) {
 }
 
 export class Panes {
-  /** @param {import('./store.js').Store} store */
-  constructor(store) {
+  /**
+   * @param {import('./store.js').Store} store
+   * @param {object} o
+   * @param {(d: number) => void} o.onSelect a click on a defender in an arena
+   */
+  constructor(store, { onSelect }) {
     this.store = store;
     this.arenas = { main: new ArenaView($('arena-main')), twin: new ArenaView($('arena-twin')) };
+    this.twinConcepts = new ConceptMatrix($('twin-concepts'), { prefix: 'twin' });
+    this.legendTarget = $('legend-target');
+    for (const view of Object.values(this.arenas)) {
+      view.canvas.addEventListener('click', (ev) => {
+        const d = view.defenderAt(ev.offsetX, ev.offsetY);
+        if (d !== null) onSelect(d);
+      });
+      view.canvas.addEventListener('mousemove', (ev) => {
+        view.canvas.style.cursor = view.defenderAt(ev.offsetX, ev.offsetY) === null ? '' : 'pointer';
+      });
+    }
     this.outcome = { main: $('outcome-main'), twin: $('outcome-twin') };
     this.paneTwin = $('pane-twin');
     this.labelMain = $('label-main');
@@ -28,6 +50,12 @@ export class Panes {
       this.drawn = { main: null, twin: null };
       this.arenas.main.setEpisode(e.arena, e.schema);
       this.arenas.twin.setEpisode(e.arena, e.schema);
+      const teams = P.parseTeams(e.teams);
+      const hello = store.state.hello;
+      this.twinConcepts.build(e.schema, teams ? teams.defenders : 0, hello ? hello.actions : []);
+      const target = designatingGroup(e.schema);
+      this.legendTarget.classList.toggle('hidden', !target);
+      if (target) setText($('legend-target-text'), `dashed line: applied ${target.title}`);
     });
     store.on('forked', (f) => this.onForked(f));
     window.addEventListener('resize', () => this.redraw());
@@ -53,6 +81,12 @@ export class Panes {
     this.arenas.twin.redraw();
   }
 
+  setSelected(d) {
+    this.arenas.main.setSelected(d);
+    this.arenas.twin.setSelected(d);
+    this.twinConcepts.setSelected(d);
+  }
+
   render() {
     const s = this.store.state;
     for (const pane of ['main', 'twin']) {
@@ -62,6 +96,7 @@ export class Panes {
       this.drawn[pane] = f;
       setText(this.outcome[pane], outcomeText(f.outcome));
       this.outcome[pane].className = `outcome ${f.outcome ? (f.outcome.defenders_win ? 'win' : 'loss') : ''}`;
+      if (pane === 'twin') this.twinConcepts.update(f, null);
     }
   }
 }

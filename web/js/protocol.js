@@ -33,6 +33,7 @@ export const SERVER = Object.freeze({
   UNFORKED: 'unforked',
   BATCH_PROGRESS: 'batch_progress',
   BATCH_RESULT: 'batch_result',
+  PREVIEW: 'preview',
   ERROR: 'error',
 });
 
@@ -47,6 +48,7 @@ export const CLIENT = Object.freeze({
   UNFORK: 'unfork',
   SEEK: 'seek',
   BATCH: 'batch',
+  PREVIEW: 'preview',
 });
 
 /** Allowed fields of each client message (the server denies unknown fields). */
@@ -60,6 +62,7 @@ export const CLIENT_FIELDS = Object.freeze({
   unfork: [],
   seek: ['step'],
   batch: ['episodes', 'seed'],
+  preview: ['defender', 'concept', 'opponent'],
 });
 
 /** A message that does not follow the protocol. */
@@ -165,6 +168,11 @@ export function validateClient(msg) {
       if (!isUint(msg.episodes)) fail('batch episodes must be a non-negative integer');
       optSeed('seed', msg.seed);
       break;
+    case 'preview':
+      need(msg, 'defender', isUint, 'a defender index (0-based)');
+      need(msg, 'concept', isName, 'a concept name');
+      optUint('opponent', msg.opponent);
+      break;
     default:
       break;
   }
@@ -225,6 +233,16 @@ export function seek(step) {
 /** Compare `episodes` episodes with and without the current intervention (same seeds). */
 export function batch(episodes, seed) {
   return validateClient(compact({ type: CLIENT.BATCH, episodes, seed }));
+}
+
+/**
+ * Ask what the policy would do if one concept group of defender `defender` were forced now: the
+ * server answers a `preview` message with the action distribution for each option of the group
+ * (each choice of a discrete group, nine values over a continuous group's bounds). `opponent` only
+ * for a concept with one group per opponent. Counts against the rate limit like any message.
+ */
+export function preview({ defender, concept, opponent } = {}) {
+  return validateClient(compact({ type: CLIENT.PREVIEW, defender, concept, opponent }));
 }
 
 /**
@@ -326,6 +344,9 @@ const SERVER_CHECKS = {
       if (!isObject(d) || !isArray(d.probs) || !isArray(d.predicted) || !isArray(d.applied) || !isArray(d.oracle) || !isArray(d.overridden)) {
         fail('frame: every defender needs probs, predicted, applied, oracle and overridden');
       }
+      if (!absent(d.probs_plain) && !(isArray(d.probs_plain) && d.probs_plain.every(isFiniteNumber))) {
+        fail('frame: a defender\'s probs_plain must be a list of numbers or null');
+      }
     }
     if (!absent(m.concept_errors) && !isObject(m.concept_errors)) fail('frame: concept_errors must be an object');
     if (!absent(m.outcome) && !(isObject(m.outcome) && OUTCOMES.includes(m.outcome.outcome))) fail('frame: bad outcome');
@@ -345,9 +366,25 @@ const SERVER_CHECKS = {
     need(m, 'total', isUint, 'an integer');
   },
   batch_result(m) {
+    if (!absent(m.episode)) need(m, 'episode', isUint, 'an integer');
+    if (!absent(m.model)) need(m, 'model', isString, 'a string');
+    need(m, 'intervention', isString, 'a string');
     checkProportion(m.intervened, 'batch_result.intervened');
     checkProportion(m.predicted, 'batch_result.predicted');
     need(m, 'fisher_p', isFiniteNumber, 'a number');
+  },
+  preview(m) {
+    need(m, 'episode', isUint, 'an integer');
+    need(m, 'step', isUint, 'an integer');
+    need(m, 'defender', isUint, 'an integer');
+    need(m, 'concept', isName, 'a concept name');
+    if (!absent(m.opponent)) need(m, 'opponent', isUint, 'an integer or null');
+    need(m, 'options', isArray, 'a list');
+    for (const o of m.options) {
+      if (!isObject(o) || o.value === undefined || !isString(o.label) || !isArray(o.probs) || !o.probs.every(isFiniteNumber)) {
+        fail('preview: every option needs a value, a label and probs (a list of numbers)');
+      }
+    }
   },
   error(m) {
     need(m, 'code', isString, 'a string');

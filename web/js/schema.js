@@ -31,3 +31,30 @@ export function choiceIndex(group, value) {
 export function sameValue(a, b) {
   return a === b || JSON.stringify(a) === JSON.stringify(b);
 }
+
+/**
+ * The group whose choices each designate an opponent (the schema's `choice.opponent`: Target's),
+ * or null. The arena draws each defender's applied choice of it as a line to that attacker.
+ */
+export function designatingGroup(schema) {
+  if (!schema) return null;
+  return schema.groups.find((g) => g.choices.length > 0 && g.choices.every((c) => c.opponent !== null && c.opponent !== undefined)) ?? null;
+}
+
+/** The index of the largest entry, or -1 for an empty list. */
+export function argmax(xs) {
+  let best = -1;
+  let bv = -Infinity;
+  xs.forEach((v, i) => {
+    if (v > bv) {
+      bv = v;
+      best = i;
+    }
+  });
+  return best;
+}
+
+/** A defender's nodes of one group (frame.defenders[d].predicted, .applied, ...). */
+export function groupNodes(nodes, group) {
+  return nodes ? nodes.slice(group.offset, group.offset + group.len) : [];
+}

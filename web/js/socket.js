@@ -7,6 +7,7 @@
 //   socket.connect();
 //   socket.ready(hello.limits); // once the hello has arrived
 //   socket.send(() => P.fork()); // false when it could not go out (a toast says why)
+//   socket.send(() => P.preview(q), { quiet: true, reserve: 5 }); // no toast; leaves 5 sends spare
 
 import * as P from './protocol.js';
 
@@ -106,8 +107,13 @@ export class Socket {
     this.setStatus('connected', 'connected');
   }
 
-  /** Sends a client message built by protocol.js (or a function building one); returns whether it went out. */
-  send(build) {
+  /**
+   * Sends a client message built by protocol.js (or a function building one); returns whether it
+   * went out. `quiet`: no toast when it cannot go out; `reserve`: go out only while this many
+   * sends of the rate budget are left over for the operator's own requests (for background
+   * requests such as previews).
+   */
+  send(build, { quiet = false, reserve = 0 } = {}) {
     let text;
     try {
       const msg = typeof build === 'function' ? build() : build;
@@ -117,7 +123,7 @@ export class Socket {
       return false;
     }
     if (!this.ws || this.ws.readyState !== WebSocket.OPEN || !this.connected) {
-      this.notify('offline', 'not connected to the server');
+      if (!quiet) this.notify('offline', 'not connected to the server');
       return false;
     }
     // Stay under the server's rate limit (a burst of twice the rate), with a margin.
@@ -126,8 +132,8 @@ export class Socket {
     const b = this.bucket;
     b.tokens = Math.min(rate * 2, b.tokens + ((now - b.last) / 1000) * rate);
     b.last = now;
-    if (b.tokens < 1) {
-      this.notify('rate_limited', 'too many requests: slow down a little', { timeout: 3000 });
+    if (b.tokens < 1 + reserve) {
+      if (!quiet) this.notify('rate_limited', 'too many requests: slow down a little', { timeout: 3000 });
       return false;
     }
     b.tokens -= 1;

@@ -2,9 +2,9 @@
 // subscribe to the events the store emits after each change; the store never touches the DOM.
 //
 //   store.on('episode', (e) => ...);  // also: hello, frame, overrides, forked, batch_progress,
-//   store.handle(msg);                //       batch_result, error (each after the state changed)
+//   store.handle(msg);                //       batch_result, preview, error (each after the state changed)
 //
-// Events: `hello`, `episode`, `overrides`, `batch_progress`, `batch_result` and `error` carry their
+// Events: `hello`, `episode`, `overrides`, `batch_progress`, `batch_result`, `preview` and `error` carry their
 // message; `frame` means the latest frames changed (a frame arrived, or the live one is back);
 // `forked` carries `{ on, changed }` whenever the twin is shown or dropped (an episode drops it).
 
@@ -70,6 +70,7 @@ export class Store {
         return this.setForked(false);
       case P.SERVER.BATCH_PROGRESS:
       case P.SERVER.BATCH_RESULT:
+      case P.SERVER.PREVIEW:
       case P.SERVER.ERROR:
         return this.emit(msg.type, msg);
       default:

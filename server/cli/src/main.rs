@@ -3,6 +3,7 @@
 //! Run `intervene --help`; every subcommand has its own `--help`.
 
 mod episodes;
+mod export;
 mod learn;
 mod record;
 mod study;
@@ -35,6 +36,8 @@ enum Command {
     Calibrate(CalibrateArgs),
     /// Print a game config (a built-in profile, or a file with its overrides applied) as complete JSON.
     Config(ConfigArgs),
+    /// Export a checkpoint's weights as safetensors with its config beside them (for PyTorch and others).
+    Export(export::ExportArgs),
     /// Train a concept policy model with recurrent MAPPO and the concept loss (checkpoints, resume, curves).
     Train(TrainArgs),
     /// Evaluate checkpoints: win rate, intervened win rate, concept errors, Fisher's exact test for two.
@@ -116,6 +119,10 @@ struct ServeArgs {
     /// Also write every session to this Rerun recording (.rrd).
     #[arg(long, conflicts_with_all = ["rerun_connect", "rerun_spawn"])]
     rerun_save: Option<PathBuf>,
+    /// The largest the --rerun-save file may grow, in MB (1 to 1048576); then logging to it
+    /// stops, with a warning, and the file stays a valid recording.
+    #[arg(long, default_value_t = 1024)]
+    rerun_save_max_mb: u64,
     /// Also stream every session to a running Rerun viewer (e.g. rerun+http://127.0.0.1:9876/proxy).
     #[arg(long, conflicts_with = "rerun_spawn")]
     rerun_connect: Option<String>,
@@ -425,6 +432,7 @@ fn main() -> Result<()> {
                 device,
             })
         }
+        Command::Export(a) => export::run(a),
         Command::Config(a) => {
             let cfg = match a.file {
                 Some(path) => load_game_config(&path)?,
@@ -454,6 +462,7 @@ fn serve(a: ServeArgs) -> Result<()> {
     cfg.max_sessions = a.max_sessions;
     cfg.max_batch_episodes = a.max_batch;
     cfg.max_messages_per_second = a.max_rate;
+    cfg.rerun_save_max_bytes = a.rerun_save_max_mb.saturating_mul(1 << 20);
     cfg.rerun = match (a.rerun_save, a.rerun_connect, a.rerun_spawn) {
         (Some(p), _, _) => Some(RerunTarget::Save(p)),
         (_, Some(u), _) => Some(RerunTarget::Connect(u)),

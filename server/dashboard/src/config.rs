@@ -41,6 +41,9 @@ pub struct ServerConfig {
     pub max_speed: f64,
     /// Stream sessions to Rerun.
     pub rerun: Option<RerunTarget>,
+    /// The largest a `--rerun-save` file may grow, bytes (`--rerun-save-max-mb`); then logging
+    /// to it stops, with a warning.
+    pub rerun_save_max_bytes: u64,
     /// A session that receives nothing from its client (no message, no pong) for this long is
     /// closed: the read and idle timeout.
     pub idle_timeout: Duration,
@@ -69,6 +72,7 @@ impl ServerConfig {
             max_batch_episodes: 500,
             max_speed: 30.0,
             rerun: None,
+            rerun_save_max_bytes: 1 << 30,
             idle_timeout: Duration::from_secs(60),
             ping_interval: Duration::from_secs(15),
             write_timeout: Duration::from_secs(10),
@@ -136,6 +140,13 @@ impl ServerConfig {
                 "max_message_bytes must be in 256..={}, not {}",
                 1 << 20,
                 self.max_message_bytes
+            );
+        }
+        if !(1 << 20..=1 << 40).contains(&self.rerun_save_max_bytes) {
+            bail!(
+                "--rerun-save-max-mb must be in 1..={}, not {} MB",
+                1 << 20,
+                self.rerun_save_max_bytes as f64 / (1 << 20) as f64
             );
         }
         for (name, d) in [

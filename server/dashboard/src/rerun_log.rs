@@ -3,17 +3,30 @@
 //!
 //! Entities, under `sessions/<id>` (live) or at the root (export), on the `step` timeline:
 //! `arena/bounds` and `arena/fort` (static line strips), `arena/defenders` and `arena/attackers`
-//! (points, tagged ones grey), `arena/headings` (arrows), `concepts/defender_<d>/<node>/{predicted,
-//! applied,true}` (scalars, one per concept node), `actions/defender_<d>/<action>` (scalars, the
-//! action distribution), and `events` (text log: episode starts, overrides, outcomes).
+//! (points, tagged ones grey), `arena/headings` (arrows), `concepts/defender_<d>/<group>` (one
+//! multi-series `Scalars` per defender and concept group, such as `range_opponent_2`: each node's
+//! predicted, applied and true value, named by `SeriesLines` logged once per episode, e.g.
+//! "opponent 2 in range: predicted"), `actions/defender_<d>` (one `Scalars` of the action
+//! distribution, a series per action), and `events` (text log: episode starts, overrides,
+//! outcomes). Few entities with many series keep a recording small: the SDK batches each
+//! entity's rows into chunks.
+//!
+//! A saved recording can be capped ([`RerunLog::with_cap`], `--rerun-save-max-mb`): once the file
+//! reaches the cap, nothing more is logged to it, the server says so once, and the file stays a
+//! valid recording.
 
 use intervene_sim::Named;
 use crate::protocol::{EpisodeInfo, Frame, OverrideState};
 use anyhow::{Context, Result};
 use intervene_sim::ConceptSchema;
+use rerun::log::ChunkBatcherConfig;
 use rerun::{
-    Arrows2D, LineStrips2D, Points2D, RecordingStream, RecordingStreamBuilder, Scalars, TextLog,
+    Arrows2D, LineStrips2D, Points2D, RecordingStream, RecordingStreamBuilder, Scalars,
+    SeriesLines, TextLog,
 };
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
 
 /// Where a live stream goes.
 #[derive(Clone, Debug)]
@@ -30,7 +43,16 @@ pub enum RerunTarget {
 #[derive(Clone)]
 pub struct RerunLog {
     rec: RecordingStream,
+    /// The saved file and its size cap in bytes, when capped.
+    cap: Option<(PathBuf, u64)>,
+    /// Set once the cap is reached: nothing is logged from then on.
+    capped: Arc<AtomicBool>,
+    /// Frames logged, to look at the file's size every few.
+    frames: Arc<AtomicU64>,
 }
+
+/// How often (in frames) a capped recording's file size is looked at.
+const CAP_CHECK_EVERY: u64 = 16;
 
 const APP_ID: &str = "intervene";
 const GREEN: [u8; 4] = [46, 160, 67, 255];
@@ -42,7 +64,12 @@ impl RerunLog {
     pub fn open(target: &RerunTarget) -> Result<Self> {
         let builder = RecordingStreamBuilder::new(APP_ID);
         let rec = match target {
+            // Nobody watches a file as it grows: chunks of a second's rows each keep it small.
             RerunTarget::Save(path) => builder
+                .batcher_config(ChunkBatcherConfig {
+                    flush_tick: std::time::Duration::from_secs(1),
+                    ..ChunkBatcherConfig::DEFAULT
+                })
                 .save(path)
                 .with_context(|| format!("opening {} for Rerun", path.display()))?,
             RerunTarget::Connect(url) => builder
@@ -52,11 +79,69 @@ impl RerunLog {
                 .spawn()
                 .context("spawning the Rerun viewer (is `rerun` on the PATH?)")?,
         };
-        Ok(Self { rec })
+        Ok(Self::new(rec))
     }
 
-    /// Logs the start of an episode: the arena (static) and an event.
-    pub fn episode(&self, prefix: &str, info: &EpisodeInfo) {
+    fn new(rec: RecordingStream) -> Self {
+        // The `episode` and `step` timelines say when; a wall-clock column per row is weight.
+        rec.set_log_time_enabled(false);
+        Self {
+            rec,
+            cap: None,
+            capped: Arc::default(),
+            frames: Arc::default(),
+        }
+    }
+
+    /// Caps a saved recording at `max_bytes` (other targets are not capped).
+    pub fn with_cap(mut self, target: &RerunTarget, max_bytes: u64) -> Self {
+        if let RerunTarget::Save(path) = target {
+            self.cap = Some((path.clone(), max_bytes));
+        }
+        self
+    }
+
+    /// Whether the cap was reached (and logging stopped).
+    pub fn capped(&self) -> bool {
+        self.capped.load(Ordering::Relaxed)
+    }
+
+    /// Whether to log; looks at the file's size every [`CAP_CHECK_EVERY`] frames and stops for
+    /// good at the cap.
+    fn open_for_more(&self) -> bool {
+        if self.capped() {
+            return false;
+        }
+        let Some((path, max)) = &self.cap else {
+            return true;
+        };
+        if self.frames.fetch_add(1, Ordering::Relaxed) % CAP_CHECK_EVERY != 0 {
+            return true;
+        }
+        // What the batcher still holds (a second's worth at most) is not in the file yet: stop a
+        // sixteenth early, so that it still fits.
+        let size = std::fs::metadata(path).map_or(0, |m| m.len());
+        if size + max / 16 < *max {
+            return true;
+        }
+        if !self.capped.swap(true, Ordering::Relaxed) {
+            let note = format!(
+                "the Rerun recording {} reached its cap of {} MB: nothing more is logged to it (raise --rerun-save-max-mb)",
+                path.display(),
+                max / (1 << 20)
+            );
+            tracing::warn!("{note}");
+            let _ = self.rec.log("events", &TextLog::new(note));
+            let _ = self.rec.flush_blocking();
+        }
+        false
+    }
+
+    /// Logs the start of an episode: the arena and the series' names (static) and an event.
+    pub fn episode(&self, prefix: &str, info: &EpisodeInfo, actions: &[String]) {
+        if !self.open_for_more() {
+            return;
+        }
         let a = &info.arena;
         let [x0, x1] = a.x_bounds;
         let [y0, y1] = a.y_bounds;
@@ -78,6 +163,28 @@ impl RerunLog {
             format!("{prefix}/arena/fort"),
             &LineStrips2D::new([ring]).with_colors([[30, 120, 220, 255]]),
         );
+        let schema = &info.schema;
+        let defenders = info
+            .teams
+            .parse::<intervene_sim::Teams>()
+            .map_or(0, |t| t.defenders);
+        for d in 0..defenders {
+            for g in &schema.groups {
+                let names = ["predicted", "applied", "true"].iter().flat_map(|kind| {
+                    schema.node_labels[g.offset..g.offset + g.len]
+                        .iter()
+                        .map(move |l| format!("{l}: {kind}"))
+                });
+                let _ = self.rec.log_static(
+                    group_entity(prefix, d, &g.label),
+                    &SeriesLines::new().with_names(names),
+                );
+            }
+            let _ = self.rec.log_static(
+                format!("{prefix}/actions/defender_{}", d + 1),
+                &SeriesLines::new().with_names(actions.iter().map(String::as_str)),
+            );
+        }
         self.rec.set_time_sequence("episode", info.episode as i64);
         self.rec.set_time_sequence("step", 0);
         let _ = self.rec.log(
@@ -96,7 +203,10 @@ impl RerunLog {
     }
 
     /// Logs one frame of the main pane.
-    pub fn frame(&self, prefix: &str, frame: &Frame, schema: &ConceptSchema, actions: &[String]) {
+    pub fn frame(&self, prefix: &str, frame: &Frame, schema: &ConceptSchema) {
+        if !self.open_for_more() {
+            return;
+        }
         let rec = &self.rec;
         rec.set_time_sequence("episode", frame.episode as i64);
         rec.set_time_sequence("step", frame.step as i64);
@@ -126,28 +236,21 @@ impl RerunLog {
             .with_origins(frame.agents.iter().map(|a| a.pos)),
         );
         for d in &frame.defenders {
-            for (i, label) in schema.node_labels.iter().enumerate() {
-                let base = format!("{prefix}/concepts/defender_{}/{}", d.index + 1, slug(label));
-                for (name, values) in [
-                    ("predicted", &d.predicted),
-                    ("applied", &d.applied),
-                    ("true", &d.oracle),
-                ] {
-                    if let Some(v) = values.get(i) {
-                        let _ = rec.log(format!("{base}/{name}"), &Scalars::single(*v as f64));
-                    }
-                }
-            }
-            for (k, p) in d.probs.iter().enumerate() {
+            for g in &schema.groups {
+                let span = g.offset..g.offset + g.len;
+                let values = [&d.predicted, &d.applied, &d.oracle]
+                    .into_iter()
+                    .flat_map(|v| v.get(span.clone()).unwrap_or_default())
+                    .map(|&x| x as f64);
                 let _ = rec.log(
-                    format!(
-                        "{prefix}/actions/defender_{}/{}",
-                        d.index + 1,
-                        actions.get(k).map_or("?", |s| s.as_str())
-                    ),
-                    &Scalars::single(*p as f64),
+                    group_entity(prefix, d.index, &g.label),
+                    &Scalars::new(values),
                 );
             }
+            let _ = rec.log(
+                format!("{prefix}/actions/defender_{}", d.index + 1),
+                &Scalars::new(d.probs.iter().map(|&p| p as f64)),
+            );
         }
         if let Some(o) = &frame.outcome {
             let _ = rec.log(
@@ -169,6 +272,9 @@ impl RerunLog {
 
     /// Logs an override change as an event.
     pub fn overrides(&self, prefix: &str, state: &OverrideState) {
+        if self.capped() {
+            return;
+        }
         let items: Vec<String> = state
             .overrides
             .iter()
@@ -213,16 +319,21 @@ pub fn episode_rrd(info: &EpisodeInfo, frames: &[Frame], actions: &[String]) -> 
     let (rec, storage) = RecordingStreamBuilder::new(APP_ID)
         .memory()
         .context("opening an in-memory Rerun recording")?;
-    let log = RerunLog { rec };
-    log.episode("episode", info);
+    let log = RerunLog::new(rec);
+    log.episode("episode", info, actions);
     for f in frames {
-        log.frame("episode", f, &info.schema, actions);
+        log.frame("episode", f, &info.schema);
     }
     log.flush();
     drop(log);
     storage
         .drain_as_bytes()
         .context("encoding the Rerun recording")
+}
+
+/// The entity of defender `d`'s (0-based) concept group labelled `label`.
+fn group_entity(prefix: &str, d: usize, label: &str) -> String {
+    format!("{prefix}/concepts/defender_{}/{}", d + 1, slug(label))
 }
 
 /// A label as an entity-path part: lower case, words joined by `_`.

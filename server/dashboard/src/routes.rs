@@ -75,6 +75,7 @@ async fn stats_handler(State(state): State<Arc<AppState>>) -> Json<serde_json::V
         "ticks": s.ticks.load(Ordering::Relaxed),
         "tick_nanos": s.tick_nanos.load(Ordering::Relaxed),
         "dropped": s.dropped.load(Ordering::Relaxed),
+        "rerun_capped": state.rerun.as_ref().is_some_and(|r| r.capped()),
     }))
 }
 

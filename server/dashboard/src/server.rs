@@ -86,7 +86,12 @@ pub async fn start(config: ServerConfig) -> Result<RunningServer> {
     config.validate()?;
     let device = config.device.clone();
     let models = Arc::new(crate::models::load_models(&config.models_dir, &device)?);
-    let rerun = config.rerun.as_ref().map(RerunLog::open).transpose()?;
+    let rerun = match &config.rerun {
+        Some(target) => {
+            Some(RerunLog::open(target)?.with_cap(target, config.rerun_save_max_bytes))
+        }
+        None => None,
+    };
     let listener = tokio::net::TcpListener::bind(config.addr)
         .await
         .with_context(|| format!("binding {}", config.addr))?;

@@ -90,9 +90,9 @@ fn log_to_rerun(r: &RerunLog, prefix: &str, session: &Session, messages: &[Serve
         .collect();
     for m in messages {
         match m {
-            ServerMessage::Episode(info) => r.episode(prefix, info),
+            ServerMessage::Episode(info) => r.episode(prefix, info, &actions),
             ServerMessage::Frame(f) if f.pane == Pane::Main && f.live => {
-                r.frame(prefix, f, session.schema(), &actions)
+                r.frame(prefix, f, session.schema())
             }
             ServerMessage::Overrides(o) => r.overrides(prefix, o),
             _ => {}

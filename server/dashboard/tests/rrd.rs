@@ -95,10 +95,10 @@ async fn rerun_save_writes_a_valid_recording_with_the_expected_entities() {
         "arena/attackers",
         "arena/headings",
         "arena/fort",
-        "concepts/defender_1/attackers_go_right/predicted",
-        "concepts/defender_1/attackers_go_right/applied",
-        "concepts/defender_1/attackers_go_right/true",
-        "actions/defender_1/tag",
+        "concepts/defender_1/strategy",
+        "concepts/defender_2/range_opponent_2",
+        "concepts/defender_1/position_opponent_1",
+        "actions/defender_1",
         "events",
     ] {
         assert!(
@@ -114,6 +114,77 @@ async fn rerun_save_writes_a_valid_recording_with_the_expected_entities() {
         "{}",
         &listing[..listing.len().min(2000)]
     );
+}
+
+/// Plays up to `episodes` whole episodes of `model` on one session of a server saving to `path`
+/// (capped at `max_mb`), stopping once the server reports the cap reached; returns the steps
+/// played and the server's last `/api/stats`.
+async fn save_episodes(
+    path: &Path,
+    model: &str,
+    max_mb: u64,
+    episodes: u64,
+) -> (u64, serde_json::Value) {
+    let mut cfg = ServerConfig::new();
+    cfg.addr = "127.0.0.1:0".parse().unwrap();
+    cfg.rerun = Some(RerunTarget::Save(path.to_path_buf()));
+    cfg.rerun_save_max_bytes = max_mb << 20;
+    let s = start(cfg).await.unwrap();
+    let mut c = Client::connect(&format!("ws://{}/ws", s.addr))
+        .await
+        .unwrap();
+    c.recv_type("hello", T).await.unwrap();
+    let mut steps = 0;
+    let mut stats = serde_json::Value::Null;
+    for seed in 0..episodes {
+        c.send(&json!({"type": "new_episode", "model": model, "seed": seed}))
+            .await
+            .unwrap();
+        c.recv_type("episode", T).await.unwrap();
+        c.send(&json!({"type": "control", "action": "play", "speed": 30}))
+            .await
+            .unwrap();
+        let last = c
+            .recv_until(Duration::from_secs(120), |m| {
+                m["type"] == "frame" && m["pane"] == "main" && !m["outcome"].is_null()
+            })
+            .await
+            .unwrap();
+        steps += last["step"].as_u64().unwrap() + 1;
+        let (_, body) = client::http_get(s.addr, "/api/stats").await.unwrap();
+        stats = serde_json::from_slice(&body).unwrap();
+        if stats["rerun_capped"] == true {
+            break;
+        }
+    }
+    c.close().await;
+    s.shutdown().await;
+    (steps, stats)
+}
+
+#[tokio::test]
+async fn a_saved_5v5_episode_stays_small_and_a_capped_recording_stops_valid() {
+    let dir = std::env::temp_dir().join(format!("intervene-rrd-size-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    // One multi-series entity per defender and concept group keeps a 5v5 step small.
+    let path = dir.join("5v5.rrd");
+    let (steps, stats) = save_episodes(&path, "hard-5v5", 1024, 1).await;
+    let bytes = std::fs::metadata(&path).unwrap().len();
+    let per_step = bytes / steps;
+    println!("a {steps}-step hard 5v5 episode: {bytes} bytes, {per_step} bytes per step");
+    assert!(per_step <= 20_000, "{per_step} bytes per step");
+    assert_eq!(stats["rerun_capped"], false);
+    verify_and_list(&path);
+    // A cap of 1 MB: logging stops near it, the server says so, and the file is still a valid
+    // recording.
+    let capped = dir.join("capped.rrd");
+    let (steps, stats) = save_episodes(&capped, "hard-5v5", 1, 40).await;
+    assert_eq!(stats["rerun_capped"], true, "the cap is reached after {steps} steps");
+    let size = std::fs::metadata(&capped).unwrap().len();
+    assert!(size <= (1 << 20) + (1 << 18), "{size} bytes for a 1 MB cap");
+    let listing = verify_and_list(&capped);
+    assert!(listing.contains("events"));
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 async fn export_bytes(addr: std::net::SocketAddr, path: &str) -> Vec<u8> {

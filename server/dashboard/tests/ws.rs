@@ -1236,3 +1236,128 @@ async fn stepping_an_ended_episode_says_so_and_batches_name_their_episode() {
     c.close().await;
     s.shutdown().await;
 }
+
+/// A small deterministic generator for the fuzz test (xorshift).
+struct Fuzz(u64);
+
+impl Fuzz {
+    fn next(&mut self) -> u64 {
+        self.0 ^= self.0 << 13;
+        self.0 ^= self.0 >> 7;
+        self.0 ^= self.0 << 17;
+        self.0
+    }
+
+    fn below(&mut self, n: u64) -> u64 {
+        self.next() % n
+    }
+
+    /// One hostile text message, every one of which the protocol refuses.
+    fn message(&mut self) -> String {
+        let junk = |f: &mut Fuzz, n: usize| -> String {
+            (0..n)
+                .map(|_| char::from_u32(f.below(0xD7FF) as u32 + 1).unwrap_or('x'))
+                .collect()
+        };
+        match self.below(16) {
+            0 => {
+                let n = 1 + self.below(200) as usize;
+                junk(self, n)
+            }
+            1 => "[".repeat(2_000 + self.below(10_000) as usize),
+            2 => format!("{}1{}", "{\"a\":".repeat(1_000), "}".repeat(1_000)),
+            3 => format!(r#"{{"type":"fork","pad":"{}"}}"#, "x".repeat(17_000 + self.below(50_000) as usize)),
+            4 => r#"{"type":"control","action":"play","speed":NaN}"#.into(),
+            5 => r#"{"type":"control","action":"play","speed":1e308}"#.into(),
+            6 => r#"{"type":"seek","step":1e308}"#.into(),
+            7 => format!(r#"{{"type":"batch","episodes":{}}}"#, 1_000_000 + self.below(1 << 40)),
+            8 => r#"{"type":"fork"}"#.into(), // already forked: refused
+            9 => format!(r#"{{"type":"override","defender":{},"concept":"strategy","value":"left"}}"#, 2 + self.below(1 << 30)),
+            10 => r#"{"type":"override","defender":0,"concept":"range","opponent":0,"value":"yes"}"#.into(),
+            11 => r#"{"type":"override","defender":0,"concept":"position","opponent":0,"value":1e308}"#.into(),
+            12 => r#"{"type":"new_episode","seed":-5}"#.into(),
+            13 => r#"{"type":"oracle","concepts":"range"}"#.into(),
+            14 => format!(r#"{{"type":"{}"}}"#, junk(self, 8).replace(['"', '\\'], "")),
+            _ => r#"{"type":"preview","defender":0,"concept":"mood"}"#.into(),
+        }
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn twenty_thousand_hostile_messages_each_get_an_error_and_a_good_client_keeps_its_rate() {
+    let s = server_with(|c| c.max_messages_per_second = 10_000.0).await;
+    // The good client: plays at 10 steps per second throughout.
+    let (mut good, ghello, _) = open(&s).await;
+    episode_on(&mut good, &ghello, "hard", 5).await;
+    let watcher = tokio::spawn(async move {
+        let mut frames = 0u32;
+        let t0 = std::time::Instant::now();
+        let mut episodes = 0;
+        while t0.elapsed() < Duration::from_secs(8) {
+            good.send(&json!({"type": "new_episode", "seed": episodes}))
+                .await
+                .unwrap();
+            episodes += 1;
+            good.send(&json!({"type": "control", "action": "play", "speed": 10}))
+                .await
+                .unwrap();
+            // Count frames until the episode ends or the time is up.
+            loop {
+                let Ok(m) = good.recv(Duration::from_secs(2)).await else { break };
+                if m["type"] == "frame" && m["pane"] == "main" {
+                    frames += 1;
+                    if !m["outcome"].is_null() || t0.elapsed() >= Duration::from_secs(8) {
+                        break;
+                    }
+                }
+            }
+        }
+        (frames, t0.elapsed())
+    });
+    let (mut c, hello, _) = open(&s).await;
+    episode_on(&mut c, &hello, "hard", 1).await;
+    c.send(&json!({"type": "fork"})).await.unwrap();
+    c.recv_type("forked", T).await.unwrap();
+    // The fork's frames, before the fuzz.
+    while c.recv(Duration::from_millis(300)).await.is_ok() {}
+    let mut fuzz = Fuzz(0x5eed_1234_abcd);
+    let (mut sent, mut errors) = (0u32, 0u32);
+    let mut codes = std::collections::BTreeMap::<String, u32>::new();
+    while sent < 20_000 {
+        // In rounds, so that replies are read as they come and none is dropped.
+        let round = 50;
+        for i in 0..round {
+            if (sent + i) % 97 == 0 {
+                c.send_binary((0..64).map(|_| fuzz.below(256) as u8).collect())
+                    .await
+                    .unwrap();
+            } else {
+                c.send_text(&fuzz.message()).await.unwrap();
+            }
+        }
+        sent += round;
+        let mut got = 0;
+        while got < round {
+            let m = c.recv(T).await.expect("every hostile message is answered");
+            if m["type"] == "error" {
+                got += 1;
+                *codes.entry(m["code"].as_str().unwrap().to_string()).or_default() += 1;
+            } else {
+                panic!("a hostile message was taken: {m}");
+            }
+        }
+        errors += got;
+    }
+    assert_eq!(errors, sent);
+    println!("{sent} hostile messages, {errors} errors: {codes:?}");
+    // The session still works.
+    c.send(&json!({"type": "unfork"})).await.unwrap();
+    c.recv_type("unforked", T).await.unwrap();
+    let f = step(&mut c).await;
+    assert_eq!(f["type"], "frame");
+    let (frames, elapsed) = watcher.await.unwrap();
+    let rate = frames as f64 / elapsed.as_secs_f64();
+    println!("the good client got {frames} frames in {elapsed:?}: {rate:.1} per second");
+    assert!(rate >= 8.0, "{rate:.1} frames per second beside the fuzz");
+    s.shutdown().await;
+}

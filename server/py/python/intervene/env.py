@@ -5,10 +5,13 @@ agents: ``defender_0`` .. ``defender_{n-1}``. Spaces are Gymnasium spaces: obser
 ``Box(float32, (7 * n_agents,))`` in the configured frame (game.md section 6), actions are
 ``Discrete(6)`` (noop, forward, backward, rotate_left, rotate_right, tag).
 
-Episodes: a defender that is tagged is terminated that step and leaves ``agents``; when the
-attackers reach the fort or are all tagged, every remaining defender is terminated; at the step
-limit (a defenders' win) they are truncated, as Gymnasium's time limits are. Rewards are the
-simulator's per-defender R (paper appendix B).
+Episodes: every defender stays in ``agents`` until the game ends, as in the Rust trainer: a
+tagged defender's actions are ignored (its observation's alive flag and ``infos[a]["alive"]`` say
+it is out) and it still receives the team's R_win / R_lose at the end. When the attackers reach the
+fort or are all tagged, every defender is terminated; at the step limit (a defenders' win) they are
+truncated, as Gymnasium's time limits are. Once every defender is tagged nothing they do matters,
+so that step plays the rest of the episode out (attackers by script) and returns its summed
+rewards and the outcome. Rewards are the simulator's per-defender R (paper appendix B).
 
 ``infos[agent]`` holds the oracle's concepts in the full layout (``concepts``, 5n + 3 floats)
 with their mask (``concept_mask``: 0 where a concept is a tagged agent's constant), the reward
@@ -143,19 +146,26 @@ class TagParallelEnv(ParallelEnv):
         for agent, action in actions.items():
             if agent not in self._index:
                 raise ValueError(f"action for unknown agent {agent!r}; the agents are {self.possible_agents}")
-            if agent not in self.agents:
-                raise ValueError(f"action for agent {agent!r}, which is done (tagged) this episode")
             self._actions[self._index[agent]] = self._action_value(agent, action)
         missing = [a for a in self.agents if a not in actions]
         if missing:
             raise ValueError(f"missing actions for {missing}; every agent in env.agents acts each step")
         outcome = self._game.step(self._actions)
         obs, concepts, masks, rewards, alive = self._game.arrays()
+        if outcome is None and not alive.any():
+            # Every defender is out: play the rest out (their actions are ignored anyway).
+            total = rewards.copy()
+            self._actions.fill(0)
+            while outcome is None:
+                outcome = self._game.step(self._actions)
+                total += self._game.arrays()[3]
+            obs, concepts, masks, rewards, alive = self._game.arrays()
+            rewards = total
         live = self.agents
         obs_d = {a: obs[self._index[a]] for a in live}
         rew_d = {a: float(rewards[self._index[a]]) for a in live}
         truncated = outcome == "time_limit"
-        term_d = {a: (outcome is not None and not truncated) or not bool(alive[self._index[a]]) for a in live}
+        term_d = {a: outcome is not None and not truncated for a in live}
         trunc_d = {a: truncated for a in live}
         infos = self._infos(concepts, masks, self._game.reward_terms(), alive, outcome, live)
         self.agents = [a for a in live if not (term_d[a] or trunc_d[a])]

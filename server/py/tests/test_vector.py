@@ -1,0 +1,55 @@
+"""The vector environment: shapes, reused buffers, automatic reset, determinism, bad input."""
+
+import numpy as np
+import pytest
+
+import intervene
+
+
+def test_shapes_reuse_and_auto_reset():
+    env = intervene.VectorEnv(16, "3v3", profile="real", seed=4)
+    obs = env.reset(seed=4)
+    assert obs.shape == (48, 42) and obs.dtype == np.float32
+    rng = np.random.default_rng(0)
+    first = env.step(rng.integers(0, 6, (16, 3)))
+    ended = 0
+    for _ in range(300):
+        res = env.step(rng.integers(0, 6, (16, 3)))
+        assert res.obs is first.obs and res.rewards is first.rewards, "the same buffers every step"
+        assert res.concepts.shape == (48, 18) and res.concept_masks.shape == (48, 18)
+        assert res.dones.shape == (16,) and res.outcomes.shape == (16,)
+        assert np.array_equal(res.outcomes >= 0, res.dones)
+        ended += int(res.dones.sum())
+    assert ended >= 16, "episodes end (at the latest at the step limit) and reset on their own"
+    assert set(np.unique(res.outcomes)) <= {-1, 0, 1, 2}
+
+
+def test_same_seed_same_run():
+    def run(seed):
+        env = intervene.VectorEnv(4, "2v2", seed=seed)
+        acts = np.random.default_rng(1).integers(0, 6, (50, 4, 2))
+        return np.stack([env.step(a).obs.copy() for a in acts])
+
+    assert np.array_equal(run(3), run(3))
+    assert not np.array_equal(run(3), run(4))
+
+
+def test_bad_input_raises():
+    env = intervene.VectorEnv(2, "2v2")
+    with pytest.raises(ValueError, match=r"shape \(2, 2\)"):
+        env.step(np.zeros((2, 3), np.int64))
+    with pytest.raises(ValueError, match="out of range"):
+        env.step(np.full((2, 2), 9))
+    with pytest.raises(TypeError, match="integers"):
+        env.step(np.zeros((2, 2), np.float64))
+    env.step(np.zeros((2, 2), np.int32))
+    with pytest.raises(ValueError, match="num_envs"):
+        intervene.VectorEnv(0)
+    with pytest.raises(ValueError, match="team sizes"):
+        intervene.VectorEnv(2, "0v2")
+    with pytest.raises(ValueError, match="unknown profile"):
+        intervene.VectorEnv(2, profile="lab")
+    game = intervene._core.VecGame(2)
+    with pytest.raises(ValueError, match="`obs` holds"):
+        game.write(np.zeros((1, 28), np.float32), np.zeros((4, 13), np.float32), np.zeros((4, 13), np.float32),
+                   np.zeros(4, np.float32), np.zeros(4, bool), np.zeros(2, bool), np.zeros(2, np.int8))
