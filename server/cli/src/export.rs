@@ -114,7 +114,7 @@ impl ModuleVisitor for Collector {
 }
 
 fn floats(data: TensorData) -> Vec<f32> {
-    data.convert::<f32>().to_vec::<f32>().expect("float32 data")
+    data.convert::<f32>().try_to_vec::<f32>().expect("float32 data")
 }
 
 fn collect<M: Module>(module: &M) -> Vec<Named> {

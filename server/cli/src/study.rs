@@ -576,11 +576,12 @@ Win rate, mean (std) over seeds, {} episodes per seed; Fisher's exact test, seed
     Ok(())
 }
 
-/// The selection win rate of a run's best checkpoint (`best/eval.json`), if it has one.
+/// The selection win rate of a run's best checkpoint (`best/eval.json`: `report.win_rate.rate`),
+/// if it has one.
 fn selection_score(run: &Run) -> Option<f64> {
     let text = std::fs::read_to_string(run.dir.join("best/eval.json")).ok()?;
     let v: serde_json::Value = serde_json::from_str(&text).ok()?;
-    v["win_rate"]["rate"].as_f64()
+    v["report"]["win_rate"]["rate"].as_f64()
 }
 
 /// The best seed of `teams`/`variant` by selection score (the first seed when none has one).
@@ -935,4 +936,39 @@ fn write_intervention_ablation(req: &StudyRequest, rows: &[Row], runs: &[Run]) -
     }
     std::fs::write(req.out.join("table3-interventions.md"), md)?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn runs_in_training_are_left_out_and_the_best_seed_is_picked_by_selection_score() {
+        let root = std::env::temp_dir().join(format!("intervene-study-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&root);
+        let seed = |k: u64, score: Option<f64>, training: bool| {
+            let dir = root.join(format!("2v2/hard/seed-{k}"));
+            std::fs::create_dir_all(dir.join("best")).unwrap();
+            if let Some(s) = score {
+                let eval = serde_json::json!({"report": {"win_rate": {"rate": s}}});
+                std::fs::write(dir.join("best/eval.json"), eval.to_string()).unwrap();
+            }
+            if training {
+                std::fs::create_dir_all(dir.join("latest")).unwrap();
+            }
+        };
+        seed(1, Some(0.80), false);
+        seed(2, Some(0.93), false);
+        seed(3, Some(0.99), true); // still training: left out
+        seed(4, None, false);
+        let runs = discover(&root).unwrap();
+        let seeds: Vec<u64> = runs.iter().map(|r| r.seed).collect();
+        assert_eq!(seeds, [1, 2, 4]);
+        assert_eq!(best_run(&runs, "2v2", "hard").unwrap().seed, 2);
+        assert!(best_run(&runs, "3v3", "hard").is_none());
+        std::fs::write(root.join("2v2/hard/seed-3/done"), "").unwrap();
+        let runs = discover(&root).unwrap();
+        assert_eq!(best_run(&runs, "2v2", "hard").unwrap().seed, 3);
+        let _ = std::fs::remove_dir_all(&root);
+    }
 }
