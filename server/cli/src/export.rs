@@ -114,7 +114,9 @@ impl ModuleVisitor for Collector {
 }
 
 fn floats(data: TensorData) -> Vec<f32> {
-    data.convert::<f32>().try_to_vec::<f32>().expect("float32 data")
+    data.convert::<f32>()
+        .try_to_vec::<f32>()
+        .expect("float32 data")
 }
 
 fn collect<M: Module>(module: &M) -> Vec<Named> {
@@ -177,9 +179,8 @@ fn parity(checkpoint: &Path, policy: &ConceptPolicy) -> Result<Value> {
     );
     let rows = batch * seq;
     let mut rng = Rng::new(20221214);
-    let mut uniform = |n: usize, lo: f32, hi: f32| -> Vec<f32> {
-        (0..n).map(|_| rng.uniform(lo, hi)).collect()
-    };
+    let mut uniform =
+        |n: usize, lo: f32, hi: f32| -> Vec<f32> { (0..n).map(|_| rng.uniform(lo, hi)).collect() };
     let obs = uniform(batch * seq * obs_len, -1.0, 1.0);
     let h0 = uniform(batch * h, -0.5, 0.5);
     let c0 = uniform(batch * h, -0.5, 0.5);

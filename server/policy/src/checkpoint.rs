@@ -6,7 +6,6 @@ use burn::module::Module;
 use burn::store::ModuleRecord;
 use burn::tensor::Device;
 use serde::{Deserialize, Serialize};
-use std::fmt;
 use std::path::{Path, PathBuf};
 
 /// Version of the folder layout; bumped on incompatible changes.
@@ -20,33 +19,18 @@ struct ModelFile {
 }
 
 /// Why a checkpoint could not be saved or loaded.
-#[derive(Debug)]
+#[derive(Debug, thiserror::Error)]
 pub enum CheckpointError {
     /// A file is missing or unreadable.
+    #[error("cannot read checkpoint file {path}: {1}", path = .0.display())]
     Io(PathBuf, std::io::Error),
     /// `model.json` is not a model description this version understands.
+    #[error("invalid model description {path}: {1}", path = .0.display())]
     BadConfig(PathBuf, String),
     /// The weights are corrupt or do not fit the described model.
+    #[error("weights {path} do not load: {1}", path = .0.display())]
     BadWeights(PathBuf, String),
 }
-
-impl fmt::Display for CheckpointError {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match self {
-            CheckpointError::Io(p, e) => {
-                write!(f, "cannot read checkpoint file {}: {e}", p.display())
-            }
-            CheckpointError::BadConfig(p, e) => {
-                write!(f, "invalid model description {}: {e}", p.display())
-            }
-            CheckpointError::BadWeights(p, e) => {
-                write!(f, "weights {} do not load: {e}", p.display())
-            }
-        }
-    }
-}
-
-impl std::error::Error for CheckpointError {}
 
 /// Writes `policy` into `dir` (created if needed); the weights are written to a temporary name and
 /// renamed, so an interrupted save never leaves a half-written checkpoint.

@@ -84,11 +84,19 @@ fn outcome_code(o: Option<Outcome>) -> i8 {
 const OUTCOMES: [&str; 3] = ["fort_reached", "all_tagged", "time_limit"];
 
 /// Checks `actions` holds `n` integers in `0..ACTION_COUNT` and converts them.
-fn read_actions(actions: &PyReadonlyArrayDyn<'_, i64>, n: usize, out: &mut [Action]) -> PyResult<()> {
+fn read_actions(
+    actions: &PyReadonlyArrayDyn<'_, i64>,
+    n: usize,
+    out: &mut [Action],
+) -> PyResult<()> {
     if actions.len() != n {
         return Err(value_error(format!(
             "expected {n} actions (one per defender{}), got an array of shape {:?}",
-            if n == out.len() { "" } else { " per environment" },
+            if n == out.len() {
+                ""
+            } else {
+                " per environment"
+            },
             actions.shape()
         )));
     }
@@ -146,7 +154,8 @@ impl Game {
         let teams = parse_teams(teams)?;
         let cfg = build_config(profile, severity, observation_frame)?;
         let choice = parse_strategy(strategy)?;
-        let env = guard(|| Env::new(cfg, teams, choice))?.map_err(|e| value_error(e.to_string()))?;
+        let env =
+            guard(|| Env::new(cfg, teams, choice))?.map_err(|e| value_error(e.to_string()))?;
         Ok(Self {
             actions: vec![Action::Noop; teams.defenders],
             env,
@@ -161,7 +170,11 @@ impl Game {
 
     /// Steps with one action per defender (an int64 array); returns the outcome's name once the
     /// episode has ended, else `None`. Tagged defenders' actions are ignored.
-    fn step(&mut self, py: Python<'_>, actions: PyReadonlyArrayDyn<'_, i64>) -> PyResult<Option<&'static str>> {
+    fn step(
+        &mut self,
+        py: Python<'_>,
+        actions: PyReadonlyArrayDyn<'_, i64>,
+    ) -> PyResult<Option<&'static str>> {
         if let Some(o) = self.env.outcome() {
             return Err(PyRuntimeError::new_err(format!(
                 "step() called after the episode ended ({}); call reset() first",
@@ -282,7 +295,8 @@ impl Game {
     /// The full concept layout (the oracle's), as JSON.
     #[getter]
     fn schema_json(&self) -> String {
-        serde_json::to_string(&ConceptSchema::full(self.env.teams().attackers)).expect("serialisable")
+        serde_json::to_string(&ConceptSchema::full(self.env.teams().attackers))
+            .expect("serialisable")
     }
 
     /// The game's rules, as JSON.
@@ -296,7 +310,16 @@ impl Game {
         let b = self.env.bodies();
         let v: Vec<f32> = b
             .iter()
-            .flat_map(|b| [b.pos[0], b.pos[1], b.vel[0], b.vel[1], b.heading, b.alive as u8 as f32])
+            .flat_map(|b| {
+                [
+                    b.pos[0],
+                    b.pos[1],
+                    b.vel[0],
+                    b.vel[1],
+                    b.heading,
+                    b.alive as u8 as f32,
+                ]
+            })
             .collect();
         PyArray1::from_vec(py, v).reshape([b.len(), 6])
     }
@@ -374,7 +397,15 @@ impl VecGame {
         read_actions(&actions, n, &mut self.actions)?;
         let (batch, acts) = (&mut self.batch, &self.actions);
         py.detach(|| guard(|| batch.step(acts)))?;
-        self.write(obs, concepts, concept_masks, rewards, alive, dones, outcomes)
+        self.write(
+            obs,
+            concepts,
+            concept_masks,
+            rewards,
+            alive,
+            dones,
+            outcomes,
+        )
     }
 
     /// Writes the current observations `[num_envs * nd, obs_len]`, concepts and their masks
@@ -394,7 +425,11 @@ impl VecGame {
     ) -> PyResult<()> {
         let b = &self.batch;
         copy_into("obs", slice_mut("obs", &mut obs)?, b.obs())?;
-        copy_into("concepts", slice_mut("concepts", &mut concepts)?, b.concepts())?;
+        copy_into(
+            "concepts",
+            slice_mut("concepts", &mut concepts)?,
+            b.concepts(),
+        )?;
         copy_into(
             "concept_masks",
             slice_mut("concept_masks", &mut concept_masks)?,
@@ -460,13 +495,13 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Game>()?;
     m.add_class::<VecGame>()?;
     m.add("ACTION_COUNT", ACTION_COUNT)?;
-    m.add("ACTION_NAMES", Action::ALL.iter().map(|a| a.name()).collect::<Vec<_>>())?;
+    m.add(
+        "ACTION_NAMES",
+        Action::ALL.iter().map(|a| a.name()).collect::<Vec<_>>(),
+    )?;
     m.add("OUTCOMES", OUTCOMES.to_vec())?;
     m.add("PROFILES", intervene_sim::config::PROFILES.to_vec())?;
-    m.add(
-        "OBSERVATION_FRAMES",
-        vec!["egocentric", "world"],
-    )?;
+    m.add("OBSERVATION_FRAMES", vec!["egocentric", "world"])?;
     m.add("MAX_SEVERITY", MAX_SEVERITY)?;
     m.add("MAX_PER_TEAM", Teams::MAX_PER_TEAM)?;
     Ok(())

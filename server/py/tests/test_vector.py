@@ -53,3 +53,20 @@ def test_bad_input_raises():
     with pytest.raises(ValueError, match="`obs` holds"):
         game.write(np.zeros((1, 28), np.float32), np.zeros((4, 13), np.float32), np.zeros((4, 13), np.float32),
                    np.zeros(4, np.float32), np.zeros(4, bool), np.zeros(2, bool), np.zeros(2, np.int8))
+
+
+def test_stepping_allocates_nothing_that_stays():
+    import tracemalloc
+
+    env = intervene.VectorEnv(64, "5v5", seed=1)
+    acts = np.random.default_rng(2).integers(0, 6, (8, 64, 5))
+    for a in acts:
+        env.step(a)
+    tracemalloc.start()
+    before, _ = tracemalloc.get_traced_memory()
+    for k in range(2000):
+        env.step(acts[k % 8])
+    after, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    assert after - before < 4096, f"{after - before} bytes held after 2000 steps"
+    assert peak - before < 65536, f"peak {peak - before} bytes above the start (no per-step arrays)"

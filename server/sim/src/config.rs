@@ -9,7 +9,6 @@
 //! and out-of-range values are refused with a message that names the field (`world.dt`).
 
 use serde::{Deserialize, Serialize};
-use std::fmt;
 
 /// The whole game configuration. Team sizes are not part of it: they are chosen per scenario.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -303,29 +302,14 @@ impl RealityConfig {
 pub const MAX_SEVERITY: f32 = 2.0;
 
 /// A config that was refused: the field (dotted path) and why.
-#[derive(Clone, Debug, PartialEq, Eq)]
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("invalid game config: {}{message}", if field.is_empty() { String::new() } else { format!("field `{field}`: ") })]
 pub struct ConfigError {
     /// Dotted path of the offending field, such as `world.dt`; empty for the whole document.
     pub field: String,
     /// What is wrong with it.
     pub message: String,
 }
-
-impl fmt::Display for ConfigError {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        if self.field.is_empty() {
-            write!(f, "invalid game config: {}", self.message)
-        } else {
-            write!(
-                f,
-                "invalid game config: field `{}`: {}",
-                self.field, self.message
-            )
-        }
-    }
-}
-
-impl std::error::Error for ConfigError {}
 
 /// Names of the built-in profiles.
 pub const PROFILES: [&str; 2] = ["sim", "real"];
