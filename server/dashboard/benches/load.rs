@@ -29,11 +29,81 @@ fn main() {
         s.split(',').map(|x| x.parse().unwrap()).collect()
     });
     let seconds: f64 = arg(&args, "--seconds").map_or(8.0, |s| s.parse().unwrap());
+    let stalled: usize = arg(&args, "--stalled").map_or(256, |s| s.parse().unwrap());
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()
         .unwrap();
     runtime.block_on(run(counts, seconds));
+    if stalled > 0 {
+        runtime.block_on(stalled_clients(stalled, seconds.max(20.0)));
+    }
+}
+
+/// This process's resident memory, MiB (the server runs in it).
+fn rss_mib() -> f64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("VmRSS:"))
+                .and_then(|l| l.split_whitespace().nth(1))
+                .and_then(|kb| kb.parse::<f64>().ok())
+        })
+        .map_or(f64::NAN, |kb| kb / 1024.0)
+}
+
+/// `n` clients that ask for frames at 10 steps/s and then never read, beside one that reads:
+/// the server's memory over `seconds` (it must stay bounded: a stalled client costs one frame
+/// per pane and is closed after the write timeout), the good client's frame rate, and how many
+/// stalled sessions are left at the end.
+async fn stalled_clients(n: usize, seconds: f64) {
+    let dir = std::env::temp_dir().join(format!("intervene-stalled-{}", std::process::id()));
+    let device = Device::flex();
+    let policy = ConceptPolicy::init(ModelConfig::variant(Variant::Hard, 70, 5), &device);
+    save_policy(&dir.join("hard-5v5"), &policy).unwrap();
+    let mut cfg = ServerConfig::new();
+    cfg.addr = "127.0.0.1:0".parse().unwrap();
+    cfg.models_dir = dir.clone();
+    cfg.max_sessions = n + 8;
+    let server = start(cfg).await.unwrap();
+    let url = format!("ws://{}/ws", server.addr);
+    let before = rss_mib();
+    let mut stalled = Vec::new();
+    for _ in 0..n {
+        stalled.push(playing_client(&url).await);
+    }
+    let mut good = playing_client(&url).await;
+    let (t0, mut frames, mut peak) = (Instant::now(), 0u64, before);
+    let mut last_sample = Instant::now();
+    while t0.elapsed().as_secs_f64() < seconds {
+        if let Ok(m) = good.recv(Duration::from_secs(5)).await {
+            if m["type"] == "frame" && m["step"].as_u64().unwrap_or(0) > 0 {
+                frames += 1;
+                if m["outcome"].is_object() {
+                    let _ = good.send(&json!({"type": "new_episode"})).await;
+                    let _ = good
+                        .send(&json!({"type": "control", "action": "play", "speed": 10}))
+                        .await;
+                }
+            }
+        }
+        if last_sample.elapsed() > Duration::from_secs(1) {
+            peak = peak.max(rss_mib());
+            last_sample = Instant::now();
+        }
+    }
+    let sessions = server.state.stats.sessions_opened.load(Ordering::Relaxed);
+    let (_, body) = client::http_get(server.addr, "/api/stats").await.unwrap();
+    let stats: serde_json::Value = serde_json::from_slice(&body).unwrap();
+    println!(
+        "stalled: {n} clients that stopped reading, beside one that reads, over {seconds:.0} s: server memory {before:.0} MiB before, {peak:.0} MiB at most; the reading client got {:.1} frames/s; {} of {sessions} sessions still open at the end",
+        frames as f64 / t0.elapsed().as_secs_f64(),
+        stats["sessions"]
+    );
+    drop(stalled);
+    good.close().await;
+    server.shutdown().await;
 }
 
 async fn run(counts: Vec<usize>, seconds: f64) {
