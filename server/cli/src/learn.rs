@@ -7,7 +7,9 @@ use indicatif::{ProgressBar, ProgressStyle};
 use intervene_policy::agent::Sampling;
 use intervene_policy::{load_policy, ModelConfig, Variant};
 use intervene_sim::stats::{fisher_exact, mcnemar_paired};
-use intervene_sim::{Concept, GameConfig, ObservationFrame, OracleMode, StrategyChoice, Teams};
+use intervene_sim::{
+    Concept, GameConfig, ObservationFrame, OracleMode, Strategy, StrategyChoice, Teams,
+};
 use intervene_train::{
     evaluate, EvalReport, EvalSpec, MetricsLine, Observer, RunEnd, TrainConfig, UpdatePath,
 };
@@ -368,13 +370,41 @@ pub(crate) fn model_label(model: &ModelConfig, teams: Teams) -> String {
     )
 }
 
+/// The table columns of every concept (`| Range | Strategy | ... |` without the leading bar) and
+/// their separator, from the simulator's list, so that a new concept gets its column.
+pub fn concept_columns() -> (String, String) {
+    let titles: Vec<&str> = Concept::all().iter().map(|c| c.title()).collect();
+    (
+        format!(" {} |", titles.join(" | ")),
+        "---|".repeat(titles.len()),
+    )
+}
+
+/// One row's concept cells (`{:.3}` or `-`), in [`concept_columns`]' order, without the leading
+/// bar.
+pub fn concept_cells(errors: &std::collections::BTreeMap<Concept, f64>) -> String {
+    Concept::all()
+        .iter()
+        .map(|c| errors.get(c).map_or(" - |".to_string(), |e| format!(" {e:.3} |")))
+        .collect()
+}
+
+/// The win-rate columns by attacker strategy (`| vs left | ...`), without the leading bar.
+fn strategy_columns() -> (String, String) {
+    let names: Vec<String> = Strategy::all().iter().map(|s| format!("vs {s}")).collect();
+    (format!(" {} |", names.join(" | ")), "---|".repeat(names.len()))
+}
+
 fn markdown(out: &EvalOutput) -> String {
     let mut s = format!(
         "Evaluation on `{}`, {} episodes per row, episode seeds from {}.\n\n",
         out.profile, out.episodes, out.seed
     );
-    s.push_str("| model | intervention | win rate [95% CI] | McNemar p vs none | groups corrected | vs left | vs right | vs random | Range | Strategy | Target | Orientation | Position |\n");
-    s.push_str("|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
+    let (concepts, concept_sep) = concept_columns();
+    let (strategies, strategy_sep) = strategy_columns();
+    s.push_str(&format!(
+        "| model | intervention | win rate [95% CI] | McNemar p vs none | groups corrected |{strategies}{concepts}\n|---|---|---|---|---|{strategy_sep}{concept_sep}\n"
+    ));
     for r in &out.results {
         let paired = std::iter::once(None).chain(r.mcnemar_p_values.iter().map(Some));
         for (rep, p) in std::iter::once(&r.plain).chain(&r.intervened).zip(paired) {
@@ -397,18 +427,16 @@ fn markdown(out: &EvalOutput) -> String {
             } else {
                 format!("{:.3}", rep.oracle_rate)
             };
-            let by = |s: intervene_sim::Strategy| {
-                rep.win_rate_by_strategy
-                    .get(&s)
-                    .map_or("-".into(), |p| format!("{:.2} ({})", p.rate, p.trials))
-            };
-            let ce = |c: Concept| {
-                rep.concept_errors
-                    .get(&c)
-                    .map_or("-".into(), |e| format!("{e:.3}"))
-            };
+            let by: String = Strategy::all()
+                .iter()
+                .map(|s| {
+                    rep.win_rate_by_strategy
+                        .get(s)
+                        .map_or(" - |".into(), |p| format!(" {:.2} ({}) |", p.rate, p.trials))
+                })
+                .collect();
             s.push_str(&format!(
-                "| {} | {} | {:.3} [{:.3}, {:.3}] | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
+                "| {} | {} | {:.3} [{:.3}, {:.3}] | {} | {} |{by}{}\n",
                 r.model,
                 iv,
                 rep.win_rate.rate,
@@ -416,14 +444,7 @@ fn markdown(out: &EvalOutput) -> String {
                 rep.win_rate.high,
                 p,
                 corrected,
-                by(intervene_sim::Strategy::Left),
-                by(intervene_sim::Strategy::Right),
-                by(intervene_sim::Strategy::Random),
-                ce(Concept::Range),
-                ce(Concept::Strategy),
-                ce(Concept::Target),
-                ce(Concept::Orientation),
-                ce(Concept::Position)
+                concept_cells(&rep.concept_errors),
             ));
         }
     }

@@ -374,9 +374,10 @@ fn write_table1(req: &StudyRequest, rows: &[Row], tests: &[Comparison]) -> Resul
     for t in teams {
         for profile in ["sim", "real"] {
             let _ = writeln!(md, "## {t}, `{profile}`\n");
+            let (concepts, concept_sep) = crate::learn::concept_columns();
             let _ = writeln!(
                 md,
-                "| model | seeds | win rate, mean (std) | intervened, mean (std) | McNemar p (Holm) | Range | Strategy | Target | Orientation | Position |\n|---|---|---|---|---|---|---|---|---|---|"
+                "| model | seeds | win rate, mean (std) | intervened, mean (std) | McNemar p (Holm) |{concepts}\n|---|---|---|---|---|{concept_sep}"
             );
             let mut ordered: Vec<&Row> = rows
                 .iter()
@@ -399,23 +400,14 @@ fn write_table1(req: &StudyRequest, rows: &[Row], tests: &[Comparison]) -> Resul
                         .map_or(f64::NAN, |c| c.holm_p_value);
                     format!("{p:.4} ({holm:.4})")
                 });
-                let err = |c: Concept| {
-                    r.concept_errors_mean
-                        .get(&c)
-                        .map_or("-".into(), |e| format!("{e:.3}"))
-                };
                 let _ = writeln!(
                     md,
-                    "| {} | {} | {:.3} ({:.3}) | {iv} | {mc} | {} | {} | {} | {} | {} |",
+                    "| {} | {} | {:.3} ({:.3}) | {iv} | {mc} |{}",
                     r.variant,
                     r.seeds.len(),
                     r.win_rate_mean,
                     r.win_rate_std,
-                    err(Concept::Range),
-                    err(Concept::Strategy),
-                    err(Concept::Target),
-                    err(Concept::Orientation),
-                    err(Concept::Position),
+                    crate::learn::concept_cells(&r.concept_errors_mean),
                 );
             }
             let _ = writeln!(md, "\n| test | p | Holm-adjusted p |\n|---|---|---|");

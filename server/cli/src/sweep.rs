@@ -309,19 +309,16 @@ fn markdown(out: &SweepOutput) -> String {
             OracleMode::Overwrite => "every group set to the truth at every step",
         }
     );
-    s.push_str("| model | severity | profile | plain win rate [95% CI] | intervened win rate [95% CI] | groups corrected | McNemar p | Range | Strategy | Target | Orientation | Position |\n");
-    s.push_str("|---|---|---|---|---|---|---|---|---|---|---|---|\n");
+    let (concepts, concept_sep) = crate::learn::concept_columns();
+    let _ = writeln!(
+        s,
+        "| model | severity | profile | plain win rate [95% CI] | intervened win rate [95% CI] | groups corrected | McNemar p |{concepts}\n|---|---|---|---|---|---|---|{concept_sep}"
+    );
     for m in &out.models {
         for p in &m.points {
-            let ce = |c: Concept| {
-                p.plain
-                    .concept_errors
-                    .get(&c)
-                    .map_or("-".into(), |e| format!("{e:.3}"))
-            };
             let _ = writeln!(
                 s,
-                "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+                "| {} | {} | {} | {} | {} | {} | {} |{}",
                 m.model,
                 p.severity,
                 p.profile,
@@ -333,11 +330,7 @@ fn markdown(out: &SweepOutput) -> String {
                     .as_ref()
                     .map_or("-".into(), |r| format!("{:.3}", r.oracle_rate)),
                 p.mcnemar_p_value.map_or("-".into(), |v| format!("{v:.4}")),
-                ce(Concept::Range),
-                ce(Concept::Strategy),
-                ce(Concept::Target),
-                ce(Concept::Orientation),
-                ce(Concept::Position),
+                crate::learn::concept_cells(&p.plain.concept_errors),
             );
         }
     }

@@ -107,13 +107,17 @@ impl Concept {
     }
 
     /// What an override of this concept takes, in words (for error messages).
-    pub fn expected(self) -> &'static str {
+    pub fn expected(self) -> String {
         match self {
-            Concept::Range => "true (in range) or false",
-            Concept::Strategy => "\"left\", \"right\" or \"random\"",
-            Concept::Target => "an opponent index",
-            Concept::Orientation => "radians in [-pi, pi]",
-            Concept::Position => "a scaled distance in [-1, 1]",
+            Concept::Range => "true (in range) or false".into(),
+            Concept::Strategy => Strategy::all()
+                .iter()
+                .map(|s| format!("\"{s}\""))
+                .collect::<Vec<_>>()
+                .join(" or "),
+            Concept::Target => "an opponent index".into(),
+            Concept::Orientation => "radians in [-pi, pi]".into(),
+            Concept::Position => "a scaled distance in [-1, 1]".into(),
         }
     }
 
@@ -326,7 +330,7 @@ pub enum ConceptError {
         /// The concept.
         concept: Concept,
         /// What it takes ([`Concept::expected`]).
-        expected: &'static str,
+        expected: String,
         /// The value given, as JSON.
         got: String,
     },
