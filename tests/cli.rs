@@ -36,6 +36,7 @@ fn every_subcommand_has_help() {
         "eval",
         "serve",
         "study",
+        "export",
     ] {
         assert!(stdout(&top).contains(sub), "{sub} listed");
         let o = intervene(&[sub, "--help"]);
@@ -429,8 +430,8 @@ fn a_severity_sweep_writes_its_table_json_and_plot_and_refuses_bad_severities() 
     );
     let plot = std::fs::read_to_string(&svg).unwrap();
     assert!(plot.starts_with("<svg") && plot.trim_end().ends_with("</svg>"));
+    assert!(svg.with_extension("png").exists(), "a PNG beside the SVG");
     for part in [
-        "stroke-dasharray",
         "hard 2v2 plain",
         "hard 2v2 intervened (oracle, corrective)",
         "base 2v2 plain",
@@ -707,4 +708,61 @@ fn study_train_runs_the_plan_resumably_then_writes_the_tables() {
     );
     let o = run(&["--workers", "0"]);
     assert!(!o.status.success());
+}
+
+#[test]
+fn export_writes_safetensors_beside_the_config_and_refuses_a_missing_checkpoint() {
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let out = scratch("export-soft-3v3");
+    let o = intervene(&[
+        "export",
+        "--checkpoint",
+        root.join("assets/models/soft-3v3").to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let bytes = std::fs::read(out.join("model.safetensors")).unwrap();
+    let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+    let header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).unwrap();
+    let data = bytes.len() - 8 - n;
+    let mut covered = 0;
+    for (name, t) in header.as_object().unwrap() {
+        if name == "__metadata__" {
+            assert_eq!(t["format"], "intervene-export/1");
+            continue;
+        }
+        assert_eq!(t["dtype"], "F32", "{name}");
+        let shape: usize = t["shape"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|d| d.as_u64().unwrap() as usize)
+            .product();
+        let [a, b] = [0, 1].map(|i| t["data_offsets"][i].as_u64().unwrap() as usize);
+        assert_eq!(b - a, 4 * shape, "{name}");
+        covered += b - a;
+    }
+    assert_eq!(covered, data, "the tensors tile the data");
+    assert_eq!(
+        header["norm.running_whitening"]["shape"],
+        serde_json::json!([64, 64])
+    );
+    let config: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("config.json")).unwrap()).unwrap();
+    assert_eq!(config["model"]["variant"], "soft");
+    assert!(config["schema"]["groups"].is_array());
+    let o = intervene(&[
+        "export",
+        "--checkpoint",
+        "/nonexistent",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("loading checkpoint /nonexistent"),
+        "{}",
+        stderr(&o)
+    );
 }

@@ -196,7 +196,7 @@ struct EvalArgs {
     /// Severity of the shifted game instead of --profile: the `sim` rules at reality.severity S (0 = sim, 1 = real, up to 2). A comma-separated list (0,0.5,1,1.5,2) runs the severity sweep: per checkpoint and severity, the plain win rate and the win rate with the oracle on all of the model's concepts (--oracle-mode), as a table (--markdown), JSON (--json) and a plot (--plot).
     #[arg(long, conflicts_with = "profile", allow_hyphen_values = true)]
     severity: Option<String>,
-    /// Severity sweep: write the plot of win rate against severity here (SVG); runs the sweep even for one severity.
+    /// Severity sweep: write the plot of win rate against severity here (SVG, with a PNG beside it); runs the sweep even for one severity.
     #[arg(long, requires = "severity")]
     plot: Option<PathBuf>,
     /// Attacker strategy: left, right, random or sampled.

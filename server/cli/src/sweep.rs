@@ -2,8 +2,8 @@
 //! Section 6). For each checkpoint and each severity of the shifted game (the `sim` rules at that
 //! `reality.severity`), the plain win rate and the win rate with the oracle on all of the model's
 //! concepts, with 95% Wilson intervals, McNemar's exact test between the two arms (the same
-//! episodes), and the plain run's concept errors; written as a Markdown table, JSON and an SVG
-//! plot of win rate against severity. The evaluations run on every core, in a fixed order of
+//! episodes), and the plain run's concept errors; written as a Markdown table, JSON and a plot of
+//! win rate against severity (SVG and PNG, through `intervene_train::plot`). The evaluations run on every core, in a fixed order of
 //! results, so the output depends only on the arguments.
 
 use anyhow::{bail, Context, Result};
@@ -14,6 +14,7 @@ use intervene_policy::{load_policy, ConceptPolicy};
 use intervene_sim::config::MAX_SEVERITY;
 use intervene_sim::stats::{mcnemar_paired, Proportion};
 use intervene_sim::{Concept, GameConfig, OracleMode, StrategyChoice, Teams};
+use intervene_train::plot::{write_figure, Chart, Series};
 use intervene_train::{evaluate, EvalReport, EvalSpec};
 use serde::Serialize;
 use std::fmt::Write as _;
@@ -43,7 +44,7 @@ pub struct SweepRequest {
     pub json: Option<PathBuf>,
     /// Write the Markdown table here too.
     pub markdown: Option<PathBuf>,
-    /// Write the plot (SVG) here.
+    /// Write the plot here (SVG, and a PNG beside it).
     pub plot: Option<PathBuf>,
     /// Compute device.
     pub device: Device,
@@ -213,7 +214,7 @@ pub fn sweep(req: SweepRequest) -> Result<()> {
             .with_context(|| format!("writing {}", p.display()))?;
     }
     if let Some(p) = &req.plot {
-        std::fs::write(p, plot_svg(&out)).with_context(|| format!("writing {}", p.display()))?;
+        write_figure(&p.with_extension(""), &[sweep_chart(&out)], 1)?;
     }
     Ok(())
 }
@@ -342,131 +343,13 @@ fn markdown(out: &SweepOutput) -> String {
     s
 }
 
-/// Escapes text for SVG.
-fn xml(s: &str) -> String {
-    s.replace('&', "&amp;")
-        .replace('<', "&lt;")
-        .replace('>', "&gt;")
-        .replace('"', "&quot;")
-}
-
-/// A tick step of 1, 2, 2.5 or 5 times a power of ten giving about `target` ticks over `span`.
-fn tick_step(span: f64, target: f64) -> f64 {
-    let raw = (span / target).max(1e-9);
-    let pow = 10f64.powf(raw.log10().floor());
-    [1.0, 2.0, 2.5, 5.0, 10.0]
-        .into_iter()
-        .map(|m| m * pow)
-        .find(|&s| s >= raw)
-        .unwrap_or(10.0 * pow)
-}
-
-const PALETTE: [&str; 6] = [
-    "#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b",
-];
-
-/// Win rate against severity: one colour per model, solid for the plain policy and dashed for the
-/// oracle-intervened one, 95% Wilson intervals as error bars, with ticks, grid, legend and labels.
-fn plot_svg(out: &SweepOutput) -> String {
-    let (w, h) = (940.0, 480.0);
-    let (left, right, top, bottom) = (70.0, 330.0, 46.0, 62.0);
-    let (pw, ph) = (w - left - right, h - top - bottom);
-    let lo = out.severities.iter().copied().fold(f32::INFINITY, f32::min) as f64;
-    let hi = out
-        .severities
-        .iter()
-        .copied()
-        .fold(f32::NEG_INFINITY, f32::max) as f64;
-    let (x0, x1) = if hi - lo < 1e-9 {
-        (lo - 0.5, hi + 0.5)
-    } else {
-        let pad = 0.04 * (hi - lo);
-        (lo - pad, hi + pad)
-    };
-    let sx = |x: f64| left + (x - x0) / (x1 - x0) * pw;
-    let sy = |y: f64| top + ph - y * ph;
-    let mut svg = String::new();
-    let _ = write!(
-        svg,
-        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" viewBox="0 0 {w} {h}" font-family="sans-serif" font-size="12">"#
-    );
-    svg.push_str(r#"<rect width="100%" height="100%" fill="white"/>"#);
-    let _ = write!(
-        svg,
-        r#"<text x="{}" y="22" font-size="15" font-weight="bold">Defender win rate against severity ({} episodes per point)</text>"#,
-        left, out.episodes
-    );
-    // Grid and ticks.
-    for k in 0..=10 {
-        let y = k as f64 / 10.0;
-        let _ = write!(
-            svg,
-            r##"<line x1="{left}" x2="{}" y1="{:.1}" y2="{:.1}" stroke="#e3e3e3"/>"##,
-            left + pw,
-            sy(y),
-            sy(y)
-        );
-        let _ = write!(
-            svg,
-            r#"<text x="{}" y="{:.1}" text-anchor="end">{y:.1}</text>"#,
-            left - 6.0,
-            sy(y) + 4.0
-        );
-    }
-    let step = tick_step(x1 - x0, 6.0);
-    let mut t = (x0 / step).ceil() * step;
-    while t <= x1 + 1e-9 {
-        let x = sx(t);
-        let _ = write!(
-            svg,
-            r##"<line x1="{x:.1}" x2="{x:.1}" y1="{top}" y2="{}" stroke="#e3e3e3"/>"##,
-            top + ph
-        );
-        let _ = write!(
-            svg,
-            r##"<line x1="{x:.1}" x2="{x:.1}" y1="{}" y2="{}" stroke="#333"/>"##,
-            top + ph,
-            top + ph + 5.0
-        );
-        let shown = if t.abs() < 1e-9 { 0.0 } else { t }; // no "-0"
-        let label = if (shown - shown.round()).abs() < 1e-9 {
-            format!("{shown:.0}")
-        } else {
-            format!("{}", (shown * 100.0).round() / 100.0)
-        };
-        let _ = write!(
-            svg,
-            r#"<text x="{x:.1}" y="{}" text-anchor="middle">{label}</text>"#,
-            top + ph + 18.0
-        );
-        t += step;
-    }
-    let _ = write!(
-        svg,
-        r##"<rect x="{left}" y="{top}" width="{pw}" height="{ph}" fill="none" stroke="#333"/>"##
-    );
-    let _ = write!(
-        svg,
-        r#"<text x="{}" y="{}" text-anchor="middle">severity (dimensionless: 0 = sim, 1 = real, 2 = twice real's shift)</text>"#,
-        left + pw / 2.0,
-        h - 18.0
-    );
-    let _ = write!(
-        svg,
-        r#"<text transform="translate(18 {}) rotate(-90)" text-anchor="middle">win rate (fraction of episodes won by the defenders)</text>"#,
-        top + ph / 2.0
-    );
-    // Series: plain solid with dots, intervened dashed with squares, each with 95% bars.
-    let mut legend = Vec::new();
-    let n_series: usize = out
-        .models
-        .iter()
-        .map(|m| 1 + m.points.iter().any(|p| p.intervened.is_some()) as usize)
-        .sum();
-    for (m, model) in out.models.iter().enumerate() {
-        let colour = PALETTE[m % PALETTE.len()];
-        let arms: [(&str, bool); 2] = [("plain", false), ("intervened", true)];
-        for (arm, intervened) in arms {
+/// Win rate against severity as a figure (`plot::write_figure`: SVG and PNG, ticks, grid,
+/// legend, units): one line per model and arm (plain, and oracle-intervened), each with its 95%
+/// Wilson interval as a band.
+fn sweep_chart(out: &SweepOutput) -> Chart {
+    let mut series = Vec::new();
+    for model in &out.models {
+        for intervened in [false, true] {
             let points: Vec<(f64, &Proportion)> = model
                 .points
                 .iter()
@@ -482,90 +365,27 @@ fn plot_svg(out: &SweepOutput) -> String {
             if points.is_empty() {
                 continue;
             }
-            // Side by side at each severity, so that the bars do not hide each other.
-            let nudge = (legend.len() as f64 - (n_series as f64 - 1.0) / 2.0) * 3.0;
-            let dash = if intervened {
-                r#" stroke-dasharray="7 4""#
-            } else {
-                ""
-            };
-            let line: Vec<String> = points
-                .iter()
-                .map(|(x, p)| format!("{:.1},{:.1}", sx(*x) + nudge, sy(p.rate)))
-                .collect();
-            let _ = write!(
-                svg,
-                r#"<polyline fill="none" stroke="{colour}" stroke-width="2"{dash} points="{}"/>"#,
-                line.join(" ")
-            );
-            for (x, p) in &points {
-                let cx = sx(*x) + nudge;
-                let _ = write!(
-                    svg,
-                    r#"<path d="M{cx:.1} {:.1}V{:.1}M{:.1} {:.1}h6M{:.1} {:.1}h6" stroke="{colour}" stroke-width="1.2" fill="none"/>"#,
-                    sy(p.low),
-                    sy(p.high),
-                    cx - 3.0,
-                    sy(p.low),
-                    cx - 3.0,
-                    sy(p.high)
-                );
-                if intervened {
-                    let _ = write!(
-                        svg,
-                        r#"<rect x="{:.1}" y="{:.1}" width="7" height="7" fill="white" stroke="{colour}" stroke-width="1.5"/>"#,
-                        cx - 3.5,
-                        sy(p.rate) - 3.5
-                    );
+            series.push(Series {
+                name: if intervened {
+                    format!("{} intervened (oracle, {})", model.model, out.oracle_mode)
                 } else {
-                    let _ = write!(
-                        svg,
-                        r#"<circle cx="{cx:.1}" cy="{:.1}" r="3.5" fill="{colour}"/>"#,
-                        sy(p.rate)
-                    );
-                }
-            }
-            let name = if intervened {
-                format!("{} {arm} (oracle, {})", model.model, out.oracle_mode)
-            } else {
-                format!("{} {arm}", model.model)
-            };
-            legend.push((colour, intervened, name));
+                    format!("{} plain", model.model)
+                },
+                points: points.iter().map(|(x, p)| (*x, p.rate)).collect(),
+                band: points.iter().map(|(x, p)| (*x, p.low, p.high)).collect(),
+            });
         }
     }
-    let lx = left + pw + 18.0;
-    let _ = write!(
-        svg,
-        r#"<text x="{lx}" y="{}" font-weight="bold">legend</text>"#,
-        top + 8.0
-    );
-    for (k, (colour, intervened, name)) in legend.iter().enumerate() {
-        let y = top + 28.0 + 20.0 * k as f64;
-        let dash = if *intervened {
-            r#" stroke-dasharray="7 4""#
-        } else {
-            ""
-        };
-        let _ = write!(
-            svg,
-            r#"<line x1="{lx}" x2="{}" y1="{y}" y2="{y}" stroke="{colour}" stroke-width="2"{dash}/>"#,
-            lx + 28.0
-        );
-        let _ = write!(
-            svg,
-            r#"<text x="{}" y="{}">{}</text>"#,
-            lx + 34.0,
-            y + 4.0,
-            xml(name)
-        );
+    Chart {
+        title: format!(
+            "Defender win rate against severity ({} episodes per point; bands: 95% Wilson)",
+            out.episodes
+        ),
+        x_label: "severity (dimensionless: 0 = sim, 1 = real, 2 = twice real's shift)".into(),
+        y_label: "win rate (fraction of episodes won by the defenders)".into(),
+        series,
+        y_range: Some((0.0, 1.0)),
     }
-    let _ = write!(
-        svg,
-        r##"<text x="{lx}" y="{}" fill="#555">bars: 95% Wilson intervals</text>"##,
-        top + 28.0 + 20.0 * legend.len() as f64 + 8.0
-    );
-    svg.push_str("</svg>\n");
-    svg
 }
 
 #[cfg(test)]
@@ -581,13 +401,6 @@ mod tests {
         for bad in ["3", "-1", "NaN", "inf", "high", "0,,1", ""] {
             let e = parse_severities(bad).unwrap_err().to_string();
             assert!(e.contains("reality.severity"), "{bad}: {e}");
-        }
-    }
-
-    #[test]
-    fn tick_steps_are_round() {
-        for (span, step) in [(2.0, 0.5), (1.0, 0.2), (0.5, 0.1), (2.08, 0.5)] {
-            assert!((tick_step(span, 6.0) - step).abs() < 1e-12, "{span}");
         }
     }
 }
