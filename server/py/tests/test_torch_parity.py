@@ -42,7 +42,10 @@ def report():
 
 def export(name, tmp_path):
     if not BIN.exists():
-        pytest.skip(f"{BIN} is missing: build it with `cargo build --release --workspace` (or set INTERVENE_BIN)")
+        why = f"{BIN} is missing: build it with `cargo build --release --workspace` (or set INTERVENE_BIN)"
+        if os.environ.get("CI"):
+            pytest.fail(why)  # CI runs cargo test first, which builds it: never skip there.
+        pytest.skip(why)
     out = tmp_path / name
     subprocess.run(
         [str(BIN), "export", "--checkpoint", str(MODELS / name), "--out", str(out), "--parity", str(out / "parity.json")],
