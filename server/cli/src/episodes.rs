@@ -1,13 +1,13 @@
 //! `intervene rollout` and `intervene calibrate`: headless episodes with reference defenders,
 //! summarised as win rates with 95% Wilson intervals, split by attacker strategy.
 
-use intervene_sim::Named;
 use crate::record::StepRecord;
 use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use intervene_sim::defenders::{DefenderKind, ReferenceDefenders};
 use intervene_sim::rng::derive_seed;
 use intervene_sim::stats::Proportion;
+use intervene_sim::Named;
 use intervene_sim::{Action, Env, GameConfig, Outcome, Strategy, StrategyChoice, Teams};
 use serde::Serialize;
 use std::io::Write;
@@ -258,7 +258,8 @@ pub fn calibrate(episodes: u64, seed: u64, severities: Option<&[f32]>) -> Result
             .collect::<Result<_>>()?,
     };
     let teams = [Teams::equal(2), Teams::equal(3), Teams::equal(5)];
-    let bar = progress_bar(episodes * (games.len() * teams.len() * DefenderKind::all().len()) as u64);
+    let bar =
+        progress_bar(episodes * (games.len() * teams.len() * DefenderKind::all().len()) as u64);
     let mut rows = Vec::new();
     for (profile, game) in &games {
         for t in teams {

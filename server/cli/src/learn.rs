@@ -1,12 +1,12 @@
 //! `intervene train` and `intervene eval`: the trainer and the evaluator on the command line.
 
-use intervene_sim::Named;
 use anyhow::{bail, Context, Result};
 use burn::tensor::Device;
 use indicatif::{ProgressBar, ProgressStyle};
 use intervene_policy::agent::Sampling;
 use intervene_policy::{load_policy, ModelConfig, Variant};
 use intervene_sim::stats::{fisher_exact, mcnemar_paired};
+use intervene_sim::Named;
 use intervene_sim::{
     Concept, GameConfig, ObservationFrame, OracleMode, Strategy, StrategyChoice, Teams,
 };
@@ -385,14 +385,21 @@ pub fn concept_columns() -> (String, String) {
 pub fn concept_cells(errors: &std::collections::BTreeMap<Concept, f64>) -> String {
     Concept::all()
         .iter()
-        .map(|c| errors.get(c).map_or(" - |".to_string(), |e| format!(" {e:.3} |")))
+        .map(|c| {
+            errors
+                .get(c)
+                .map_or(" - |".to_string(), |e| format!(" {e:.3} |"))
+        })
         .collect()
 }
 
 /// The win-rate columns by attacker strategy (`| vs left | ...`), without the leading bar.
 fn strategy_columns() -> (String, String) {
     let names: Vec<String> = Strategy::all().iter().map(|s| format!("vs {s}")).collect();
-    (format!(" {} |", names.join(" | ")), "---|".repeat(names.len()))
+    (
+        format!(" {} |", names.join(" | ")),
+        "---|".repeat(names.len()),
+    )
 }
 
 fn markdown(out: &EvalOutput) -> String {
@@ -430,9 +437,9 @@ fn markdown(out: &EvalOutput) -> String {
             let by: String = Strategy::all()
                 .iter()
                 .map(|s| {
-                    rep.win_rate_by_strategy
-                        .get(s)
-                        .map_or(" - |".into(), |p| format!(" {:.2} ({}) |", p.rate, p.trials))
+                    rep.win_rate_by_strategy.get(s).map_or(" - |".into(), |p| {
+                        format!(" {:.2} ({}) |", p.rate, p.trials)
+                    })
                 })
                 .collect();
             s.push_str(&format!(

@@ -301,7 +301,10 @@ pub fn study(req: StudyRequest) -> Result<()> {
         rows.iter()
             .find(|r| r.teams == teams && r.profile == profile && r.variant == variant)
     };
-    for r in rows.iter().filter(|r| VARIANTS.contains(&r.variant.as_str())) {
+    for r in rows
+        .iter()
+        .filter(|r| VARIANTS.contains(&r.variant.as_str()))
+    {
         if let Some(p) = r.mcnemar_p {
             tests.push(Comparison {
                 teams: r.teams.clone(),
@@ -452,7 +455,11 @@ fn pooled_wins(row: &Row) -> Vec<bool> {
 
 /// Table 3's concept ablations against the full hard model; returns the claims lines it can
 /// decide ("dropping Orientation and Position hurts most").
-fn write_concept_ablation(req: &StudyRequest, table: &[Row], ablations: &[Row]) -> Result<Vec<String>> {
+fn write_concept_ablation(
+    req: &StudyRequest,
+    table: &[Row],
+    ablations: &[Row],
+) -> Result<Vec<String>> {
     let mut md = format!(
         "# Table 3 (concepts): hard models trained on concept subsets
 
@@ -590,14 +597,15 @@ fn best_run<'a>(runs: &'a [Run], teams: &str, variant: &str) -> Option<&'a Run> 
 
 /// Figure 4 and the budget curves on the best seeds; returns the claims lines of Figure 4.
 fn write_effects(req: &StudyRequest, runs: &[Run]) -> Result<Vec<String>> {
-    let load = |teams: &str, variant: &str| -> Result<Option<(intervene_policy::ConceptPolicy, String)>> {
-        let Some(run) = best_run(runs, teams, variant) else {
-            return Ok(None);
+    let load =
+        |teams: &str, variant: &str| -> Result<Option<(intervene_policy::ConceptPolicy, String)>> {
+            let Some(run) = best_run(runs, teams, variant) else {
+                return Ok(None);
+            };
+            let dir = crate::learn::resolve_checkpoint(&run.dir)?;
+            let name = format!("{variant} {teams} seed {}", run.seed);
+            Ok(Some((load_policy(&dir, &req.device)?, name)))
         };
-        let dir = crate::learn::resolve_checkpoint(&run.dir)?;
-        let name = format!("{variant} {teams} seed {}", run.seed);
-        Ok(Some((load_policy(&dir, &req.device)?, name)))
-    };
     let hard2 = load("2v2", "hard")?;
     let hard3 = load("3v3", "hard")?;
     let soft2 = load("2v2", "soft")?;
@@ -614,7 +622,10 @@ fn write_effects(req: &StudyRequest, runs: &[Run]) -> Result<Vec<String>> {
         req.seed,
         &req.device,
     )?;
-    let budget_models: Vec<_> = [as_ref(&hard2), as_ref(&soft2)].into_iter().flatten().collect();
+    let budget_models: Vec<_> = [as_ref(&hard2), as_ref(&soft2)]
+        .into_iter()
+        .flatten()
+        .collect();
     if !budget_models.is_empty() {
         crate::study_effects::budget_curves(
             &budget_models,

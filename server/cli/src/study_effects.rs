@@ -24,9 +24,11 @@ use intervene_policy::agent::{play_episodes, Budget, BudgetPick, NodeOverrides, 
 use intervene_policy::ConceptPolicy;
 use intervene_sim::rng::derive_seed;
 use intervene_sim::stats::{fisher_exact, Proportion};
-use intervene_sim::{Action, ConceptSchema, ConceptValue, Env, GameConfig, Named, Strategy, StrategyChoice};
-use intervene_train::plot::{write_figure, Chart, Series};
+use intervene_sim::{
+    Action, ConceptSchema, ConceptValue, Env, GameConfig, Named, Strategy, StrategyChoice,
+};
 use intervene_train::eval::EVAL_LANES;
+use intervene_train::plot::{write_figure, Chart, Series};
 use intervene_train::{evaluate, EvalSpec};
 use std::fmt::Write;
 use std::path::Path;
@@ -156,7 +158,10 @@ pub fn figure4(
         let mut arms: Vec<(String, Vec<(ConceptValue, Option<usize>)>)> =
             vec![("not forced".into(), Vec::new())];
         for &s in Strategy::all() {
-            arms.push((format!("forced {}", s.name()), vec![(ConceptValue::Strategy(s), None)]));
+            arms.push((
+                format!("forced {}", s.name()),
+                vec![(ConceptValue::Strategy(s), None)],
+            ));
         }
         for (label, forced) in arms {
             let t = play(policy, &sim, &forced, n, seed, device)?;
@@ -214,7 +219,11 @@ pub fn figure4(
             ("1 (in range)", Some(true)),
         ] {
             let forced: Vec<_> = value
-                .map(|v| (0..n_opp).map(|j| (ConceptValue::Range(v), Some(j))).collect())
+                .map(|v| {
+                    (0..n_opp)
+                        .map(|j| (ConceptValue::Range(v), Some(j)))
+                        .collect()
+                })
                 .unwrap_or_default();
             let t = play(policy, &sim, &forced, episodes, seed, device)?;
             let (m, half) = mean_ci(&t.tag_by_episode);
@@ -271,7 +280,11 @@ pub fn figure4(
                 w.rate,
                 w.low,
                 w.high,
-                if target.is_none() { "-".into() } else { format!("{p:.4}") }
+                if target.is_none() {
+                    "-".into()
+                } else {
+                    format!("{p:.4}")
+                }
             );
         }
         md.push('\n');
@@ -350,7 +363,11 @@ pub fn budget_curves(
                     BudgetPick::Uncertainty => "uncertainty",
                     BudgetPick::Random => "random",
                 };
-                let _ = writeln!(md, "| {name} | `{profile}` | {pick_name} | {} |", cells.join(", "));
+                let _ = writeln!(
+                    md,
+                    "| {name} | `{profile}` | {pick_name} | {} |",
+                    cells.join(", ")
+                );
                 series.push(Series {
                     name: format!("{name}, {pick_name}"),
                     points,

@@ -273,7 +273,8 @@ mod tests {
     #[test]
     fn a_run_stopped_early_is_not_marked_done() {
         use std::os::unix::fs::PermissionsExt;
-        let root = std::env::temp_dir().join(format!("intervene-study-train-{}", std::process::id()));
+        let root =
+            std::env::temp_dir().join(format!("intervene-study-train-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&root);
         std::fs::create_dir_all(&root).unwrap();
         // A stand-in for `intervene train` that exits successfully after `steps` samples, as a

@@ -33,7 +33,10 @@ fn main() {
     for kind in ["discrete", "continuous"] {
         let mut times = Vec::new();
         for _ in 0..20 {
-            for g in groups.iter().filter(|g| format!("{:?}", g.kind).to_lowercase() == kind) {
+            for g in groups
+                .iter()
+                .filter(|g| format!("{:?}", g.kind).to_lowercase() == kind)
+            {
                 for d in 0..5 {
                     let opponent = g.opponent.map_or("null".to_string(), |j| j.to_string());
                     let text = format!(

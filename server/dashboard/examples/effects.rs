@@ -96,7 +96,10 @@ fn main() -> anyhow::Result<()> {
     row("none", &plain);
     use ConceptValue::{Range, Strategy as S, Target};
     row("Strategy = left", &run(&with(&[(S(Strategy::Left), None)])));
-    row("Strategy = right", &run(&with(&[(S(Strategy::Right), None)])));
+    row(
+        "Strategy = right",
+        &run(&with(&[(S(Strategy::Right), None)])),
+    );
     row(
         "Range = in range (both opponents)",
         &run(&with(&[(Range(true), Some(0)), (Range(true), Some(1))])),

@@ -4,10 +4,10 @@
 //! A folder that does not load (a corrupt or hostile `model.json`, weights that do not fit) is
 //! skipped with a warning naming the file and the field; the server starts with the rest.
 
-use intervene_sim::Named;
 use anyhow::{Context, Result};
 use burn::tensor::Device;
 use intervene_policy::{load_policy, ConceptPolicy, ModelConfig, Variant};
+use intervene_sim::Named;
 use intervene_sim::Teams;
 use std::path::Path;
 

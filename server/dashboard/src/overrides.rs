@@ -4,10 +4,10 @@
 //! and, in the default corrective mode, replaces only the mispredicted groups (overwrite mode
 //! replaces every chosen group). Operator overrides win over the oracle on the nodes they share.
 
-use intervene_sim::Named;
 use crate::protocol::{OverrideItem, OverrideMode};
 use intervene_policy::agent::Oracle;
 use intervene_policy::NodeOverrides;
+use intervene_sim::Named;
 use intervene_sim::{Concept, ConceptError, ConceptSchema, ConceptValue, OracleMode};
 
 /// Overrides and oracle groups in force in a session.
@@ -142,7 +142,11 @@ impl Overrides {
             .collect();
         if !self.oracle.is_empty() {
             let names: Vec<_> = self.oracle.iter().map(|c| c.name()).collect();
-            parts.push(format!("oracle ({}): {}", self.oracle_mode, names.join(", ")));
+            parts.push(format!(
+                "oracle ({}): {}",
+                self.oracle_mode,
+                names.join(", ")
+            ));
         }
         if parts.is_empty() {
             "none".into()
@@ -167,7 +171,13 @@ mod tests {
         let s = ConceptSchema::hard(2);
         let j = s.len();
         let mut o = Overrides::default();
-        hold(&mut o, &s, &[1], ConceptValue::Strategy(Strategy::Right), None);
+        hold(
+            &mut o,
+            &s,
+            &[1],
+            ConceptValue::Strategy(Strategy::Right),
+            None,
+        );
         hold(&mut o, &s, &[0], ConceptValue::Range(true), Some(1));
         hold(&mut o, &s, &[0], ConceptValue::Position(-0.25), Some(1));
         let n = o.operator_nodes(j, 2);
@@ -183,7 +193,13 @@ mod tests {
         let before = o.items().count();
         let soft = ConceptSchema::soft(2);
         assert!(o
-            .set(&soft, &[0], ConceptValue::Orientation(0.1), Some(0), OverrideMode::Hold)
+            .set(
+                &soft,
+                &[0],
+                ConceptValue::Orientation(0.1),
+                Some(0),
+                OverrideMode::Hold
+            )
             .is_err());
         assert_eq!(o.items().count(), before);
     }
@@ -245,7 +261,13 @@ mod tests {
     fn set_replaces_clear_matches_and_once_expires() {
         let s = ConceptSchema::hard(2);
         let mut o = Overrides::default();
-        hold(&mut o, &s, &[0, 1], ConceptValue::Strategy(Strategy::Left), None);
+        hold(
+            &mut o,
+            &s,
+            &[0, 1],
+            ConceptValue::Strategy(Strategy::Left),
+            None,
+        );
         o.set(
             &s,
             &[0],
@@ -255,7 +277,11 @@ mod tests {
         )
         .unwrap();
         assert_eq!(o.items().count(), 2);
-        assert_eq!(o.held().items().count(), 1, "a batch compares the held ones");
+        assert_eq!(
+            o.held().items().count(),
+            1,
+            "a batch compares the held ones"
+        );
         assert_eq!(
             o.describe(),
             "defender 2: strategy = left",

@@ -15,10 +15,10 @@
 //! reaches the cap, nothing more is logged to it, the server says so once, and the file stays a
 //! valid recording.
 
-use intervene_sim::Named;
 use crate::protocol::{EpisodeInfo, Frame, OverrideState};
 use anyhow::{Context, Result};
 use intervene_sim::ConceptSchema;
+use intervene_sim::Named;
 use rerun::log::ChunkBatcherConfig;
 use rerun::{
     Arrows2D, LineStrips2D, Points2D, RecordingStream, RecordingStreamBuilder, Scalars,

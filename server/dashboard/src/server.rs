@@ -87,9 +87,7 @@ pub async fn start(config: ServerConfig) -> Result<RunningServer> {
     let device = config.device.clone();
     let models = Arc::new(crate::models::load_models(&config.models_dir, &device)?);
     let rerun = match &config.rerun {
-        Some(target) => {
-            Some(RerunLog::open(target)?.with_cap(target, config.rerun_save_max_bytes))
-        }
+        Some(target) => Some(RerunLog::open(target)?.with_cap(target, config.rerun_save_max_bytes)),
         None => None,
     };
     let listener = tokio::net::TcpListener::bind(config.addr)

@@ -5,7 +5,6 @@
 //! recorded steps, and batch comparisons. The server (`server.rs`) feeds it client messages and
 //! ticks, and sends what it returns.
 
-use intervene_sim::Named;
 use crate::models::Model;
 use crate::overrides::Overrides;
 use crate::protocol::{
@@ -19,6 +18,7 @@ use intervene_policy::loss::ConceptErrors;
 use intervene_sim::config::MAX_SEVERITY;
 use intervene_sim::rng::{derive_seed, Rng};
 use intervene_sim::stats::{fisher_exact, Proportion};
+use intervene_sim::Named;
 use intervene_sim::{Action, ConceptValue, Env, GameConfig, OracleMode, StrategyChoice};
 use std::sync::Arc;
 
@@ -313,7 +313,11 @@ impl Session {
             Err(e) => return crate::protocol::concept_error(e),
         };
         let options: Vec<(ConceptValue, String)> = match group.bounds {
-            None => group.choices.iter().map(|c| (c.value, c.label.clone())).collect(),
+            None => group
+                .choices
+                .iter()
+                .map(|c| (c.value, c.label.clone()))
+                .collect(),
             Some([lo, hi]) => (0..Self::PREVIEW_STEPS)
                 .filter_map(|i| {
                     let x = lo + (hi - lo) * i as f32 / (Self::PREVIEW_STEPS - 1) as f32;

@@ -116,7 +116,11 @@ fn ticker(speed: f64) -> Interval {
 }
 
 /// Sends one message within `limit`; false when the client is gone or too slow.
-async fn send_within(sink: &mut SplitSink<WebSocket, Message>, m: Message, limit: Duration) -> bool {
+async fn send_within(
+    sink: &mut SplitSink<WebSocket, Message>,
+    m: Message,
+    limit: Duration,
+) -> bool {
     matches!(tokio::time::timeout(limit, sink.send(m)).await, Ok(Ok(())))
 }
 
@@ -250,10 +254,17 @@ impl Live {
             }
         };
         if matches!(msg, ClientMessage::Batch { .. }) && self.batch_running.load(Ordering::SeqCst) {
-            self.send(&error(ErrorCode::Busy, "a batch comparison is already running"));
+            self.send(&error(
+                ErrorCode::Busy,
+                "a batch comparison is already running",
+            ));
             return Flow::Go;
         }
-        let (session, state, prefix) = (self.session.clone(), self.state.clone(), self.prefix.clone());
+        let (session, state, prefix) = (
+            self.session.clone(),
+            self.state.clone(),
+            self.prefix.clone(),
+        );
         let Ok((reply, speed)) = tokio::task::spawn_blocking(move || {
             let mut s = session.lock().expect("session lock");
             let reply = s.handle(msg);
@@ -296,7 +307,11 @@ impl Live {
 
     /// One playback step: frames go to the newest-only slot, anything else to the queue.
     async fn on_tick(&self) -> Flow {
-        let (session, state, prefix) = (self.session.clone(), self.state.clone(), self.prefix.clone());
+        let (session, state, prefix) = (
+            self.session.clone(),
+            self.state.clone(),
+            self.prefix.clone(),
+        );
         let Ok((frames, others)) = tokio::task::spawn_blocking(move || {
             let t0 = Instant::now();
             let mut s = session.lock().expect("session lock");
@@ -438,7 +453,11 @@ async fn run_session(socket: WebSocket, state: Arc<AppState>, slot: OwnedSemapho
     drop(live);
     // The writer flushes what is queued and the close frame; a stalled client gets
     // `write_timeout` for all of it.
-    if !writer_done && tokio::time::timeout(write_timeout, &mut writer).await.is_err() {
+    if !writer_done
+        && tokio::time::timeout(write_timeout, &mut writer)
+            .await
+            .is_err()
+    {
         writer.abort();
     }
 }

@@ -74,7 +74,12 @@ fn every_client_fixture_parses_and_every_invalid_one_is_refused() {
 fn the_committed_json_schema_is_the_one_the_types_give() {
     let schema = protocol::json_schema();
     let defs = &schema["$defs"];
-    for def in ["ClientMessage", "ServerMessage", "ConceptSchema", "ConceptValue"] {
+    for def in [
+        "ClientMessage",
+        "ServerMessage",
+        "ConceptSchema",
+        "ConceptValue",
+    ] {
         assert!(defs.get(def).is_some(), "the schema defines {def}");
     }
     let text = serde_json::to_string_pretty(&schema).unwrap() + "\n";
@@ -151,7 +156,10 @@ fn the_server_fixtures_are_what_a_real_session_sends() {
     let job = r.batch.expect("a batch job");
     let result = job.run(&device, &mut |_, _| {}, &|| false).unwrap();
     sent.push(("batch-result", ServerMessage::BatchResult(result)));
-    let r = reply(&mut s, r#"{"type":"new_episode","model":"base-2v2","seed":5}"#);
+    let r = reply(
+        &mut s,
+        r#"{"type":"new_episode","model":"base-2v2","seed":5}"#,
+    );
     sent.push(("episode-base", r.messages.into_iter().next().unwrap()));
     let r = reply(&mut s, r#"{"type":"oracle","concepts":["range"]}"#);
     sent.push(("error-unsupported", r.messages.into_iter().next().unwrap()));

@@ -179,7 +179,10 @@ async fn a_saved_5v5_episode_stays_small_and_a_capped_recording_stops_valid() {
     // recording.
     let capped = dir.join("capped.rrd");
     let (steps, stats) = save_episodes(&capped, "hard-5v5", 1, 40).await;
-    assert_eq!(stats["rerun_capped"], true, "the cap is reached after {steps} steps");
+    assert_eq!(
+        stats["rerun_capped"], true,
+        "the cap is reached after {steps} steps"
+    );
     let size = std::fs::metadata(&capped).unwrap().len();
     assert!(size <= (1 << 20) + (1 << 18), "{size} bytes for a 1 MB cap");
     let listing = verify_and_list(&capped);
@@ -188,9 +191,7 @@ async fn a_saved_5v5_episode_stays_small_and_a_capped_recording_stops_valid() {
 }
 
 async fn export_bytes(addr: std::net::SocketAddr, path: &str) -> Vec<u8> {
-    let (head, body) = client::http_get(addr, path)
-        .await
-        .unwrap();
+    let (head, body) = client::http_get(addr, path).await.unwrap();
     assert!(head.starts_with("HTTP/1.1 200"), "{head}");
     body
 }

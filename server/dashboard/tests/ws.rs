@@ -787,9 +787,7 @@ async fn the_ui_is_served_and_paths_cannot_escape_it() {
 }
 
 async fn http_get(addr: std::net::SocketAddr, path: &str) -> (String, Vec<u8>) {
-    client::http_get(addr, path)
-        .await
-        .unwrap()
+    client::http_get(addr, path).await.unwrap()
 }
 
 /// A WebSocket upgrade of `/ws` over a raw socket with this `Host` (and `Origin`, if given): the
@@ -809,9 +807,7 @@ async fn upgrade_with(s: &RunningServer, host: &str, origin: Option<&str>) -> (u
 }
 
 async fn request_with(s: &RunningServer, path: &str, headers: &[(&str, &str)]) -> (u16, String) {
-    let (head, body) = client::http_request(s.addr, path, headers)
-        .await
-        .unwrap();
+    let (head, body) = client::http_request(s.addr, path, headers).await.unwrap();
     let code = head
         .split_whitespace()
         .nth(1)
@@ -1131,7 +1127,11 @@ async fn previews_and_the_plain_distribution_show_what_an_override_changes() {
     step(&mut c).await;
     // Nothing forced: no plain distribution beside the policy's own.
     let f = step(&mut c).await;
-    assert!(f["defenders"][0]["probs_plain"].is_null(), "{}", f["defenders"][0]);
+    assert!(
+        f["defenders"][0]["probs_plain"].is_null(),
+        "{}",
+        f["defenders"][0]
+    );
     // A preview of Range about opponent 1: one option per choice, each a distribution.
     let tag = hello["actions"]
         .as_array()
@@ -1169,14 +1169,27 @@ async fn previews_and_the_plain_distribution_show_what_an_override_changes() {
         .map(|o| o["value"].as_f64().unwrap())
         .collect();
     assert_eq!(values.len(), 9);
-    assert!((values[0] + 1.0).abs() < 1e-6 && (values[8] - 1.0).abs() < 1e-6, "{values:?}");
+    assert!(
+        (values[0] + 1.0).abs() < 1e-6 && (values[8] - 1.0).abs() < 1e-6,
+        "{values:?}"
+    );
     // Bad previews are refused as overrides are.
     for (bad, code) in [
-        (json!({"type": "preview", "defender": 0, "concept": "range"}), "out_of_range"),
-        (json!({"type": "preview", "defender": 7, "concept": "strategy"}), "out_of_range"),
+        (
+            json!({"type": "preview", "defender": 0, "concept": "range"}),
+            "out_of_range",
+        ),
+        (
+            json!({"type": "preview", "defender": 7, "concept": "strategy"}),
+            "out_of_range",
+        ),
     ] {
         c.send(&bad).await.unwrap();
-        assert_eq!(c.recv_type("error", T).await.unwrap()["code"], code, "{bad}");
+        assert_eq!(
+            c.recv_type("error", T).await.unwrap()["code"],
+            code,
+            "{bad}"
+        );
     }
     // Forcing Range = in range on defender 1: its frames carry the plain distribution, which
     // differs from the intervened one; defender 2's, untouched, carry none.
@@ -1189,7 +1202,10 @@ async fn previews_and_the_plain_distribution_show_what_an_override_changes() {
         probs(&f["defenders"][0]["probs"]),
         probs(&f["defenders"][0]["probs_plain"]),
     );
-    assert!(forced[tag] > plain[tag], "forced {forced:?} plain {plain:?}");
+    assert!(
+        forced[tag] > plain[tag],
+        "forced {forced:?} plain {plain:?}"
+    );
     assert!(f["defenders"][1]["probs_plain"].is_null());
     // Previewing the value already forced gives exactly the frame's distribution.
     c.send(&json!({"type": "preview", "defender": 0, "concept": "range", "opponent": 0}))
@@ -1229,7 +1245,10 @@ async fn stepping_an_ended_episode_says_so_and_batches_name_their_episode() {
     c.send(&json!({"type": "batch", "episodes": 4, "seed": 9}))
         .await
         .unwrap();
-    let r = c.recv_type("batch_result", Duration::from_secs(60)).await.unwrap();
+    let r = c
+        .recv_type("batch_result", Duration::from_secs(60))
+        .await
+        .unwrap();
     assert_eq!(r["episode"], ep["episode"]);
     assert_eq!(r["model"], ep["model"]);
     assert_eq!(r["intervention"], "defender 2: target = opponent 2");
@@ -1303,7 +1322,9 @@ async fn twenty_thousand_hostile_messages_each_get_an_error_and_a_good_client_ke
                 .unwrap();
             // Count frames until the episode ends or the time is up.
             loop {
-                let Ok(m) = good.recv(Duration::from_secs(2)).await else { break };
+                let Ok(m) = good.recv(Duration::from_secs(2)).await else {
+                    break;
+                };
                 if m["type"] == "frame" && m["pane"] == "main" {
                     frames += 1;
                     if !m["outcome"].is_null() || t0.elapsed() >= Duration::from_secs(8) {
@@ -1341,7 +1362,9 @@ async fn twenty_thousand_hostile_messages_each_get_an_error_and_a_good_client_ke
             let m = c.recv(T).await.expect("every hostile message is answered");
             if m["type"] == "error" {
                 got += 1;
-                *codes.entry(m["code"].as_str().unwrap().to_string()).or_default() += 1;
+                *codes
+                    .entry(m["code"].as_str().unwrap().to_string())
+                    .or_default() += 1;
             } else {
                 panic!("a hostile message was taken: {m}");
             }

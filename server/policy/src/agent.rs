@@ -294,7 +294,12 @@ impl PolicyAgent {
             .into_data()
             .try_to_vec()
             .expect("f32 probabilities");
-        Some(probs.chunks_exact(Action::COUNT).map(<[f32]>::to_vec).collect())
+        Some(
+            probs
+                .chunks_exact(Action::COUNT)
+                .map(<[f32]>::to_vec)
+                .collect(),
+        )
     }
 
     /// The policy.
@@ -359,7 +364,10 @@ impl PolicyAgent {
     ) -> Vec<AgentStep> {
         let rows = self.n_defenders;
         let lanes = envs.len();
-        assert!(lanes > 0 && rows % lanes == 0, "{rows} rows for {lanes} envs");
+        assert!(
+            lanes > 0 && rows % lanes == 0,
+            "{rows} rows for {lanes} envs"
+        );
         let nd = rows / lanes;
         let obs_len = envs[0].observation_len();
         let schema = self.policy.schema();
@@ -419,7 +427,9 @@ impl PolicyAgent {
         };
         self.last = Some((
             encoded.clone(),
-            combined.clone().unwrap_or_else(|| NodeOverrides::none(rows, j)),
+            combined
+                .clone()
+                .unwrap_or_else(|| NodeOverrides::none(rows, j)),
         ));
         let out = self.policy.heads(encoded, intervention.as_ref());
         self.state = out.state;
@@ -542,7 +552,10 @@ pub fn play_episodes(
             }
         }
     }
-    outcomes.into_iter().map(|o| o.expect("every episode ends")).collect()
+    outcomes
+        .into_iter()
+        .map(|o| o.expect("every episode ends"))
+        .collect()
 }
 
 impl PolicyAgent {
@@ -673,13 +686,21 @@ mod tests {
         let b3 = budget(3, BudgetPick::Uncertainty, 0.9);
         assert_eq!(forced(&oracle(b3)), [0.0, 0.0, 1.0, 1.0, 1.0, 1.0]);
         // Budget 0 does nothing; a budget as large as the groups is the unbudgeted oracle.
-        assert!(forced(&oracle(budget(0, BudgetPick::Random, 0.3))).iter().all(|&m| m == 0.0));
+        assert!(forced(&oracle(budget(0, BudgetPick::Random, 0.3)))
+            .iter()
+            .all(|&m| m == 0.0));
         let unbudgeted = forced(&Oracle::new(&all, OracleMode::Corrective));
-        assert_eq!(forced(&oracle(budget(4, BudgetPick::Random, 0.3))), unbudgeted);
+        assert_eq!(
+            forced(&oracle(budget(4, BudgetPick::Random, 0.3))),
+            unbudgeted
+        );
         // Random picks exactly k groups' worth, repeatably.
         let r = forced(&oracle(budget(2, BudgetPick::Random, 0.3)));
         assert_eq!(r, forced(&oracle(budget(2, BudgetPick::Random, 0.3))));
-        let picked_groups = [r[0], r[2], r[4], r[5]].iter().filter(|&&m| m != 0.0).count();
+        let picked_groups = [r[0], r[2], r[4], r[5]]
+            .iter()
+            .filter(|&&m| m != 0.0)
+            .count();
         assert_eq!(picked_groups, 2, "{r:?}");
     }
 }

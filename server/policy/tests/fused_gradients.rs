@@ -2,13 +2,13 @@
 //! parameter gradients of a loss over logits, values and predicted concepts, the same IterNorm
 //! running statistics, for every variant, with one part and with two.
 
-use intervene_sim::Named;
 use burn::module::Module;
 use burn::optim::GradientsParams;
 use burn::tensor::{Device, Distribution, Tensor, TensorData};
 use intervene_policy::fused::{update_running_statistics, FusedPass, Minibatch, Params};
 use intervene_policy::{ConceptPolicy, LstmState, ModelConfig, Output, Variant};
 use intervene_sim::rng::Rng;
+use intervene_sim::Named;
 
 fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
     t.into_data().try_to_vec::<f32>().unwrap()

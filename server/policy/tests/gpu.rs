@@ -3,11 +3,11 @@
 //! in training mode, and the same concept loss, within 1e-4 of the outputs' scale.
 #![cfg(feature = "gpu")]
 
-use intervene_sim::Named;
 use burn::module::Module;
 use burn::tensor::{Device, Distribution, Tensor, TensorData};
 use intervene_policy::loss::{concept_loss, LossLayout};
 use intervene_policy::{device, ConceptPolicy, ModelConfig, Variant};
+use intervene_sim::Named;
 
 fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
     t.into_data().try_to_vec::<f32>().unwrap()

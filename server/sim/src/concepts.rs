@@ -424,7 +424,11 @@ impl ConceptSchema {
         match c {
             Concept::Range => (
                 vec![
-                    choice(ConceptValue::Range(false), "out of range".into(), "false".into()),
+                    choice(
+                        ConceptValue::Range(false),
+                        "out of range".into(),
+                        "false".into(),
+                    ),
                     choice(ConceptValue::Range(true), "in range".into(), "true".into()),
                 ],
                 vec![
@@ -444,7 +448,13 @@ impl ConceptSchema {
             ),
             Concept::Target => (
                 (0..n)
-                    .map(|j| choice(ConceptValue::Target(j), format!("A{}", j + 1), j.to_string()))
+                    .map(|j| {
+                        choice(
+                            ConceptValue::Target(j),
+                            format!("A{}", j + 1),
+                            j.to_string(),
+                        )
+                    })
                     .collect(),
                 (1..=n).map(|o| format!("target is opponent {o}")).collect(),
             ),
@@ -525,7 +535,11 @@ impl ConceptSchema {
         opponent: Option<usize>,
     ) -> Result<Vec<(usize, f32)>, ConceptError> {
         let g = self.group(value.concept(), opponent)?;
-        let one_hot = |k: usize| (0..g.len).map(|i| (g.offset + i, (i == k) as u8 as f32)).collect();
+        let one_hot = |k: usize| {
+            (0..g.len)
+                .map(|i| (g.offset + i, (i == k) as u8 as f32))
+                .collect()
+        };
         Ok(match value {
             ConceptValue::Range(r) => one_hot(r as usize),
             ConceptValue::Strategy(s) => one_hot(s.index()),
@@ -810,26 +824,49 @@ mod tests {
         use serde_json::json;
         let hard = ConceptSchema::hard(2);
         let err = |c: Concept, v: serde_json::Value| ConceptValue::from_json(c, &v).unwrap_err();
-        assert!(matches!(err(Concept::Range, json!(1)), ConceptError::BadValue { .. }));
-        assert!(matches!(err(Concept::Strategy, json!("up")), ConceptError::BadValue { .. }));
-        assert!(matches!(err(Concept::Target, json!(-1)), ConceptError::BadValue { .. }));
-        assert!(matches!(err(Concept::Position, json!(3.0)), ConceptError::BadValue { .. }));
-        assert!(matches!(err(Concept::Orientation, json!("0")), ConceptError::BadValue { .. }));
+        assert!(matches!(
+            err(Concept::Range, json!(1)),
+            ConceptError::BadValue { .. }
+        ));
+        assert!(matches!(
+            err(Concept::Strategy, json!("up")),
+            ConceptError::BadValue { .. }
+        ));
+        assert!(matches!(
+            err(Concept::Target, json!(-1)),
+            ConceptError::BadValue { .. }
+        ));
+        assert!(matches!(
+            err(Concept::Position, json!(3.0)),
+            ConceptError::BadValue { .. }
+        ));
+        assert!(matches!(
+            err(Concept::Orientation, json!("0")),
+            ConceptError::BadValue { .. }
+        ));
         assert_eq!(
             err(Concept::Position, json!(3.0)).to_string(),
             "position takes a scaled distance in [-1, 1] (got 3.0)"
         );
         assert_eq!(
             hard.encode(ConceptValue::Target(2), None),
-            Err(ConceptError::NoSuchOpponent { opponent: 2, last: 1 })
+            Err(ConceptError::NoSuchOpponent {
+                opponent: 2,
+                last: 1
+            })
         );
         assert_eq!(
             hard.encode(ConceptValue::Range(true), None),
-            Err(ConceptError::NeedsOpponent { concept: Concept::Range, last: 1 })
+            Err(ConceptError::NeedsOpponent {
+                concept: Concept::Range,
+                last: 1
+            })
         );
         assert_eq!(
             hard.encode(ConceptValue::Strategy(Strategy::Left), Some(0)),
-            Err(ConceptError::TakesNoOpponent { concept: Concept::Strategy })
+            Err(ConceptError::TakesNoOpponent {
+                concept: Concept::Strategy
+            })
         );
         assert_eq!(
             ConceptSchema::soft(2)
@@ -851,14 +888,20 @@ mod tests {
     fn groups_carry_their_choices_bounds_and_titles() {
         let s = ConceptSchema::hard(2);
         let range = s.group(Concept::Range, Some(1)).unwrap();
-        assert_eq!((range.title, range.part.as_deref()), ("Range", Some("opponent 2")));
+        assert_eq!(
+            (range.title, range.part.as_deref()),
+            ("Range", Some("opponent 2"))
+        );
         let keys: Vec<_> = range.choices.iter().map(|c| c.key.as_str()).collect();
         assert_eq!(keys, ["false", "true"]);
         let strategy = s.group(Concept::Strategy, None).unwrap();
         assert_eq!(strategy.choices.len(), Strategy::all().len());
         assert_eq!(strategy.part, None);
         let position = s.group(Concept::Position, Some(0)).unwrap();
-        assert_eq!((position.bounds, position.unit), (Some([-1.0, 1.0]), Some("scaled")));
+        assert_eq!(
+            (position.bounds, position.unit),
+            (Some([-1.0, 1.0]), Some("scaled"))
+        );
         assert!(position.choices.is_empty());
         let json = serde_json::to_value(&s.groups[0]).unwrap();
         assert_eq!(json["choices"][1]["value"], serde_json::json!(true));

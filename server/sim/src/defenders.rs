@@ -7,8 +7,7 @@ use crate::rng::Rng;
 use crate::types::{Action, Strategy};
 
 /// Which reference defender.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
-#[derive(strum::VariantArray, strum::IntoStaticStr)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, strum::VariantArray, strum::IntoStaticStr)]
 #[strum(serialize_all = "kebab-case")]
 pub enum DefenderKind {
     /// Never acts.

@@ -34,7 +34,13 @@ pub trait Named: Copy + 'static + strum::VariantArray + Into<&'static str> {
             .iter()
             .copied()
             .find(|v| v.name() == s)
-            .ok_or_else(|| format!("unknown {} `{s}` (expected {})", Self::WHAT, Self::expected()))
+            .ok_or_else(|| {
+                format!(
+                    "unknown {} `{s}` (expected {})",
+                    Self::WHAT,
+                    Self::expected()
+                )
+            })
     }
 }
 

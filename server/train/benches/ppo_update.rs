@@ -16,8 +16,8 @@
 //! to skip the PyTorch reference, `-- --torch-threads N` to give PyTorch N threads;
 //! `INTERVENE_PYTHON` names another Python).
 
-use intervene_sim::Named;
 use intervene_policy::{ConceptPolicy, ModelConfig, Variant};
+use intervene_sim::Named;
 use intervene_sim::{GameConfig, Teams};
 use intervene_train::{Ppo, TrainConfig, UpdatePath};
 use std::process::{Command, Stdio};
@@ -117,7 +117,8 @@ fn main() {
             let minibatches = (per_iteration_minibatches as u64 * iters) as f64;
             let per_update = update_s / minibatches;
             // What `intervene train` gets with its default 5 epochs: one rollout, five passes.
-            let epochs = TrainConfig::new(teams, GameConfig::sim(), cfg.model.clone()).update_epochs;
+            let epochs =
+                TrainConfig::new(teams, GameConfig::sim(), cfg.model.clone()).update_epochs;
             let iteration_sps = samples / (rollout_s + epochs as f64 * update_s);
             let label = match (path, device_name) {
                 (UpdatePath::Autodiff, "cpu") => "autodiff".to_string(),

@@ -230,7 +230,9 @@ impl TrainConfig {
             || self.max_grad_norm <= 0.0
             || self.huber_delta <= 0.0
         {
-            return Err("clip_coef, value_clip, max_grad_norm and huber_delta must be positive".into());
+            return Err(
+                "clip_coef, value_clip, max_grad_norm and huber_delta must be positive".into(),
+            );
         }
         Ok(())
     }

@@ -107,7 +107,9 @@ pub fn evaluate(
     let mut by_strategy: BTreeMap<Strategy, (u64, u64)> = BTreeMap::new();
     let mut errors = ConceptErrors::default();
     let mut errors_by: BTreeMap<Strategy, ConceptErrors> = BTreeMap::new();
-    let seeds: Vec<u64> = (0..spec.episodes).map(|k| derive_seed(spec.seed, k)).collect();
+    let seeds: Vec<u64> = (0..spec.episodes)
+        .map(|k| derive_seed(spec.seed, k))
+        .collect();
     let mut strategy_of = vec![Strategy::Left; seeds.len()];
     let mut steps = 0u64;
     let outcomes = play_episodes(
@@ -139,7 +141,11 @@ pub fn evaluate(
                     &step.oracle[span.clone()],
                     &mut row_mask,
                 );
-                for g in schema.groups.iter().filter(|g| step.valid[d * j + g.offset] != 0.0) {
+                for g in schema
+                    .groups
+                    .iter()
+                    .filter(|g| step.valid[d * j + g.offset] != 0.0)
+                {
                     let e = misses.entry(g.concept).or_default();
                     e.0 += (row_mask[g.offset] != 0.0) as u64;
                     e.1 += 1;

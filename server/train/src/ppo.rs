@@ -18,7 +18,6 @@
 //! statistics), the loss in training mode (batch statistics). The mean importance ratio of the
 //! first minibatch of every update is logged as `ratio_start`; it should be close to 1.
 
-use intervene_sim::Named;
 use crate::config::{TrainConfig, UpdatePath};
 use crate::gae::gae;
 pub use crate::ppo_loss::MinibatchFigures;
@@ -33,6 +32,7 @@ use intervene_policy::fused::{update_running_statistics, FusedPass, Minibatch, P
 use intervene_policy::loss::{concept_loss, ConceptErrors, LossLayout};
 use intervene_policy::{ConceptPolicy, LstmState};
 use intervene_sim::rng::{derive_seed, Rng};
+use intervene_sim::Named;
 use intervene_sim::{Action, BatchEnv, Concept, StrategyChoice};
 
 pub use crate::metrics::IterationMetrics;
@@ -347,10 +347,18 @@ impl Ppo {
         }
         m.explained_variance = explained_variance(&raw_values, &returns);
         self.value_norm.update(&returns);
-        let targets: Vec<f32> = returns.iter().map(|&x| self.value_norm.normalize(x)).collect();
+        let targets: Vec<f32> = returns
+            .iter()
+            .map(|&x| self.value_norm.normalize(x))
+            .collect();
         // Advantages normalised over alive steps.
         let alive_n = b.alive.iter().sum::<f32>().max(1.0);
-        let mean = advantages.iter().zip(&b.alive).map(|(a, m)| a * m).sum::<f32>() / alive_n;
+        let mean = advantages
+            .iter()
+            .zip(&b.alive)
+            .map(|(a, m)| a * m)
+            .sum::<f32>()
+            / alive_n;
         let var = advantages
             .iter()
             .zip(&b.alive)
@@ -361,8 +369,7 @@ impl Ppo {
         let advantages: Vec<f32> = advantages.iter().map(|a| (a - mean) / std).collect();
 
         let lr = TrainConfig::schedule(cfg.lr, self.global_step, cfg.schedule_steps);
-        let ent_coef =
-            TrainConfig::schedule(cfg.ent_coef, self.global_step, cfg.schedule_steps);
+        let ent_coef = TrainConfig::schedule(cfg.ent_coef, self.global_step, cfg.schedule_steps);
         m.learning_rate = lr;
         m.ent_coef = ent_coef;
         let coefficients = LossCoefficients {
@@ -579,7 +586,11 @@ impl Ppo {
         let old_value = t1(&mb.old_value);
         let mask = t1(&mb.alive);
         let mask_sum = mask.clone().sum().add_scalar(1e-8);
-        let (clip, value_clip, delta) = (k.clip_coef as f64, k.value_clip as f64, k.huber_delta as f64);
+        let (clip, value_clip, delta) = (
+            k.clip_coef as f64,
+            k.value_clip as f64,
+            k.huber_delta as f64,
+        );
 
         let out = self.policy.forward(obs, starts, state, None);
         let logp_all = log_softmax(out.logits, 1);

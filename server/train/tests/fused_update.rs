@@ -3,10 +3,10 @@
 //! agree between the fused pass and burn's graph, for each variant and thread count; and a fused
 //! run is deterministic given its seed and thread count.
 
-use intervene_sim::Named;
 use burn::tensor::Device;
 use intervene_policy::fused::Params;
 use intervene_policy::{ConceptPolicy, ModelConfig, Variant};
+use intervene_sim::Named;
 use intervene_sim::{GameConfig, Teams};
 use intervene_train::{Ppo, TrainConfig, UpdatePath};
 
