@@ -1,8 +1,10 @@
 //! The dashboard in a real browser: headless Chromium (Debian's package) driven by Playwright
 //! (`tests/browser/e2e.mjs`, playwright-core from `tests/browser/package-lock.json`), against a
 //! server on an ephemeral port. `.ci/run` installs Chromium and the npm package first.
-//! The screenshot is written to `target/e2e/dashboard.png`. The JavaScript mirror of the protocol
-//! is checked against `protocol.rs` here too.
+//! The screenshot is written to `target/e2e/dashboard.png`. The researcher's view
+//! (`tests/browser/e2e-researcher.mjs`: roster, previews, the plain distribution, stale batches,
+//! the URL, accessibility) runs against its own server, and the JavaScript protocol and UI unit
+//! tests against the shared fixtures and the generated schema, here too.
 
 use intervene_dashboard::{start, ServerConfig};
 use std::path::PathBuf;
@@ -46,13 +48,44 @@ async fn the_page_loads_renders_frames_applies_a_click_override_and_forks() {
     );
 }
 
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_researchers_view_works_in_a_real_browser() {
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let browser_dir = root.join("tests/browser");
+    assert!(
+        browser_dir.join("node_modules/playwright-core").exists(),
+        "playwright-core is not installed: run `npm ci` in tests/browser (as .ci/run does)"
+    );
+    let mut cfg = ServerConfig::new();
+    cfg.addr = "127.0.0.1:0".parse().unwrap();
+    let server = start(cfg).await.unwrap();
+    let url = format!("http://{}", server.addr);
+    let out = tokio::task::spawn_blocking(move || {
+        Command::new("node")
+            .arg("e2e-researcher.mjs")
+            .current_dir(&browser_dir)
+            .env("INTERVENE_URL", url)
+            .output()
+            .expect("node runs")
+    })
+    .await
+    .unwrap();
+    server.shutdown().await;
+    let log = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(out.status.success(), "researcher's view test failed:\n{log}");
+}
+
 #[test]
 fn the_javascript_protocol_agrees_with_the_shared_fixtures_and_schema() {
     // `web/js/protocol.js` against `tests/fixtures/protocol/` and `docs/protocol.schema.json`,
     // which `protocol_fixtures.rs` checks against the Rust types (node's own test runner).
     let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tests/browser");
     let out = Command::new("node")
-        .args(["--test", "protocol.test.mjs"])
+        .args(["--test", "protocol.test.mjs", "ui.test.mjs"])
         .current_dir(&dir)
         .output()
         .expect("node runs");
