@@ -4,12 +4,15 @@ Run: ``server/py/.venv/bin/python server/py/bench/bench_env.py [--seconds S]``. 
 steps with uniform random actions (drawn before the clock starts for the vector env) and counts
 one env step per game advanced one time step. The yardstick, ``intervene.fortattack_port``, is a
 numpy port of FortAttack v1's step written for this benchmark from the public description (the
-original, multiagent-particle-envs based, is not on PyPI and could not be fetched here); it keeps
-the original's per-agent Python loops, so its speed stands for the original's, but it is not it.
+original, multiagent-particle-envs based, is not on PyPI); it keeps the original's per-agent Python
+loops, so its speed stands for the original's, but it is not it. ``--original DIR`` adds a row for
+the original itself where the user has fetched it (see that option).
 """
 
 import argparse
 import json
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -86,14 +89,77 @@ def bench_port(n, seconds):
     return timed(step, seconds)
 
 
+# Runs under --original-python: stubs the modules that gym_fortattack/fortattack.py imports at top
+# level but uses only for rendering, sound, video or space metadata (pygame, pyglet, cv2,
+# multiagent.multi_discrete, malib.spaces), builds the env as the original's training does
+# (make_fortattack_env(100): fortattack-v1, 5 guards v 5 attackers, hard-coded), and steps it with a
+# uniform Discrete(8) action for each of its agents; its print() on episode end goes to /dev/null.
+_ORIGINAL = r"""
+import contextlib, json, os, sys, time, types
+path, seconds = sys.argv[1], float(sys.argv[2])
+sys.path.insert(0, path)
+def stub(name, **attrs):
+    m = sys.modules[name] = types.ModuleType(name)
+    m.__path__ = []
+    m.__dict__.update(attrs)
+class Stub:
+    def __init__(self, *a, **k):
+        pass
+stub("multiagent"), stub("multiagent.multi_discrete", MultiDiscrete=Stub)
+stub("malib"), stub("malib.spaces", Box=Stub, MASpace=Stub, MAEnvSpec=Stub)
+noop = lambda *a, **k: None
+music = types.SimpleNamespace(load=noop, play=noop)
+stub("pygame", mixer=types.SimpleNamespace(init=noop, music=music))
+stub("pyglet"), stub("pyglet.gl"), stub("cv2")
+import numpy as np
+from gym_fortattack.fortattack import make_fortattack_env
+np.random.seed(0)
+env = make_fortattack_env(100)
+env.reset()
+rng = np.random.default_rng(0)
+def step():
+    _, _, done, _ = env.step(rng.integers(0, env.action_space[0].n, env.n))
+    if done:
+        env.reset()
+with open(os.devnull, "w") as null, contextlib.redirect_stdout(null):
+    for _ in range(200):
+        step()
+    n, start = 0, time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        step()
+        n += 1
+    el = time.perf_counter() - start
+teams = f"{env.world.numGuards}v{env.world.numAttackers}"
+print(json.dumps({"teams": teams, "steps_per_s": n / el}))
+"""
+
+
+def bench_original(path, python, seconds):
+    cmd = [python, "-c", _ORIGINAL, path, str(seconds)]
+    out = subprocess.run(cmd, capture_output=True, text=True)
+    if out.returncode != 0:
+        sys.exit(f"--original: {python} failed:\n{out.stderr}")
+    r = json.loads(out.stdout.splitlines()[-1])
+    return r["teams"], r["steps_per_s"]
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=3.0, help="time per measurement")
     ap.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
+    # The original FortAttack env is not part of this project and is never fetched by it: the user
+    # fetches gym_fortattack/ from its public repository (Ankur-Deka/Emergent-Multiagent-Strategies)
+    # into DIR and names an interpreter that has its era's dependencies (gym 0.14, numpy).
+    ap.add_argument("--original", metavar="DIR", help="also time the original, DIR/gym_fortattack")
+    ap.add_argument("--original-python", metavar="PY", default=sys.executable,
+                    help="interpreter with gym 0.14 and numpy, for --original (default: this one)")
     a = ap.parse_args()
+    orig = bench_original(a.original, a.original_python, a.seconds) if a.original else None
     res = {}
     for n in (2, 5):
         t = f"{n}v{n}"
+        if orig and orig[0] == t:
+            res[f"original {t}"] = orig[1]
         res[f"fortattack_port {t}"] = bench_port(n, a.seconds)
         res[f"parallel_env {t}"] = bench_parallel(t, a.seconds)
         res[f"_core.Game {t}"] = bench_native(t, a.seconds)
@@ -101,10 +167,14 @@ def main():
     if a.json:
         print(json.dumps(res))
         return
-    print(f"{'environment':24s} {'env steps/s':>12s} {'x port':>8s}")
+    head = f"{'environment':24s} {'env steps/s':>12s} {'x port':>8s}"
+    print(head + (f" {'x original':>10s}" if orig else ""))
     for k, v in res.items():
-        port = res[f"fortattack_port {k.split()[-1]}"]
-        print(f"{k:24s} {v:12.0f} {v / port:8.1f}")
+        t = k.split()[-1]
+        line = f"{k:24s} {v:12.0f} {v / res[f'fortattack_port {t}']:8.1f}"
+        if f"original {t}" in res:
+            line += f" {v / res[f'original {t}']:10.1f}"
+        print(line)
 
 
 if __name__ == "__main__":
