@@ -58,15 +58,7 @@ fn rss_mib() -> f64 {
 /// per pane and is closed after the write timeout), the good client's frame rate, and how many
 /// stalled sessions are left at the end.
 async fn stalled_clients(n: usize, seconds: f64) {
-    let dir = std::env::temp_dir().join(format!("intervene-stalled-{}", std::process::id()));
-    let device = Device::flex();
-    let policy = ConceptPolicy::init(ModelConfig::variant(Variant::Hard, 70, 5), &device);
-    save_policy(&dir.join("hard-5v5"), &policy).unwrap();
-    let mut cfg = ServerConfig::new();
-    cfg.addr = "127.0.0.1:0".parse().unwrap();
-    cfg.models_dir = dir.clone();
-    cfg.max_sessions = n + 8;
-    let server = start(cfg).await.unwrap();
+    let server = server_on_a_5v5_model("stalled", n + 8).await;
     let url = format!("ws://{}/ws", server.addr);
     let before = rss_mib();
     let mut stalled = Vec::new();
@@ -106,17 +98,25 @@ async fn stalled_clients(n: usize, seconds: f64) {
     server.shutdown().await;
 }
 
-async fn run(counts: Vec<usize>, seconds: f64) {
-    // A 5v5 hard model (freshly initialised: the cost of a step does not depend on the weights).
-    let dir = std::env::temp_dir().join(format!("intervene-load-{}", std::process::id()));
+/// A server on an ephemeral port whose one model is a 5v5 hard model (freshly initialised: the
+/// cost of a step does not depend on the weights), saved under a scratch folder named `tag`.
+async fn server_on_a_5v5_model(
+    tag: &str,
+    max_sessions: usize,
+) -> intervene_dashboard::RunningServer {
+    let dir = std::env::temp_dir().join(format!("intervene-{tag}-{}", std::process::id()));
     let device = Device::flex();
     let policy = ConceptPolicy::init(ModelConfig::variant(Variant::Hard, 70, 5), &device);
     save_policy(&dir.join("hard-5v5"), &policy).unwrap();
     let mut cfg = ServerConfig::new();
     cfg.addr = "127.0.0.1:0".parse().unwrap();
-    cfg.models_dir = dir.clone();
-    cfg.max_sessions = 1000;
-    let server = start(cfg).await.unwrap();
+    cfg.models_dir = dir;
+    cfg.max_sessions = max_sessions;
+    start(cfg).await.unwrap()
+}
+
+async fn run(counts: Vec<usize>, seconds: f64) {
+    let server = server_on_a_5v5_model("load", 1000).await;
     let url = format!("ws://{}/ws", server.addr);
     println!(
         "{:>9} {:>16} {:>18} {:>20} {:>22}",

@@ -10,8 +10,9 @@ use intervene_dashboard::{start, ServerConfig};
 use std::path::PathBuf;
 use std::process::Command;
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn the_page_loads_renders_frames_applies_a_click_override_and_forks() {
+/// Runs `script` (in `tests/browser`) with node against a server on an ephemeral port, with
+/// `envs` set; the script's output when it fails.
+async fn run_in_chromium(script: &'static str, envs: Vec<(&'static str, PathBuf)>) {
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..");
     let browser_dir = root.join("tests/browser");
     assert!(
@@ -21,15 +22,13 @@ async fn the_page_loads_renders_frames_applies_a_click_override_and_forks() {
     let mut cfg = ServerConfig::new();
     cfg.addr = "127.0.0.1:0".parse().unwrap();
     let server = start(cfg).await.unwrap();
-    let shot = root.join("target/e2e/dashboard.png");
-    std::fs::create_dir_all(shot.parent().unwrap()).unwrap();
     let url = format!("http://{}", server.addr);
     let out = tokio::task::spawn_blocking(move || {
         Command::new("node")
-            .arg("e2e.mjs")
+            .arg(script)
             .current_dir(&browser_dir)
             .env("INTERVENE_URL", url)
-            .env("SCREENSHOT", &shot)
+            .envs(envs)
             .output()
             .expect("node runs")
     })
@@ -41,42 +40,21 @@ async fn the_page_loads_renders_frames_applies_a_click_override_and_forks() {
         String::from_utf8_lossy(&out.stdout),
         String::from_utf8_lossy(&out.stderr)
     );
-    assert!(out.status.success(), "browser test failed:\n{log}");
-    assert!(
-        root.join("target/e2e/dashboard.png").exists(),
-        "screenshot written"
-    );
+    assert!(out.status.success(), "{script} failed:\n{log}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_page_loads_renders_frames_applies_a_click_override_and_forks() {
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let shot = root.join("target/e2e/dashboard.png");
+    std::fs::create_dir_all(shot.parent().unwrap()).unwrap();
+    run_in_chromium("e2e.mjs", vec![("SCREENSHOT", shot.clone())]).await;
+    assert!(shot.exists(), "screenshot written");
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_researchers_view_works_in_a_real_browser() {
-    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..");
-    let browser_dir = root.join("tests/browser");
-    assert!(
-        browser_dir.join("node_modules/playwright-core").exists(),
-        "playwright-core is not installed: run `npm ci` in tests/browser (as .ci/run does)"
-    );
-    let mut cfg = ServerConfig::new();
-    cfg.addr = "127.0.0.1:0".parse().unwrap();
-    let server = start(cfg).await.unwrap();
-    let url = format!("http://{}", server.addr);
-    let out = tokio::task::spawn_blocking(move || {
-        Command::new("node")
-            .arg("e2e-researcher.mjs")
-            .current_dir(&browser_dir)
-            .env("INTERVENE_URL", url)
-            .output()
-            .expect("node runs")
-    })
-    .await
-    .unwrap();
-    server.shutdown().await;
-    let log = format!(
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    assert!(out.status.success(), "researcher's view test failed:\n{log}");
+    run_in_chromium("e2e-researcher.mjs", Vec::new()).await;
 }
 
 #[test]

@@ -82,15 +82,21 @@ fn group<'a>(episode: &'a Value, concept: &str, opponent: Option<usize>) -> &'a 
         .unwrap()
 }
 
+/// A JSON array of numbers.
+fn probs(v: &Value) -> Vec<f64> {
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect()
+}
+
 fn nodes(frame: &Value, d: usize, key: &str, g: &Value) -> Vec<f64> {
     let (o, n) = (
         g["offset"].as_u64().unwrap() as usize,
         g["len"].as_u64().unwrap() as usize,
     );
-    frame["defenders"][d][key].as_array().unwrap()[o..o + n]
-        .iter()
-        .map(|x| x.as_f64().unwrap())
-        .collect()
+    probs(&frame["defenders"][d][key])[o..o + n].to_vec()
 }
 
 #[tokio::test]
@@ -1109,14 +1115,6 @@ async fn a_corrupt_model_folder_is_skipped_and_the_server_starts_with_the_rest()
     assert!(!names.iter().any(|n| n.starts_with("bad-")), "{names:?}");
     s.shutdown().await;
     let _ = std::fs::remove_dir_all(&dir);
-}
-
-fn probs(v: &Value) -> Vec<f64> {
-    v.as_array()
-        .unwrap()
-        .iter()
-        .map(|x| x.as_f64().unwrap())
-        .collect()
 }
 
 #[tokio::test]
