@@ -78,6 +78,10 @@ struct StudyArgs {
     /// With --train: only the runs whose <teams>/<name>/seed-<k> starts with this (repeatable).
     #[arg(long)]
     only: Vec<String>,
+    /// Also copy the best seed of every model (hard, soft, base per team size; by selection score)
+    /// into this folder as <variant>-<teams>/, the dashboard's models (e.g. assets/models).
+    #[arg(long)]
+    ship: Option<PathBuf>,
 }
 
 #[derive(Args, Debug)]
@@ -345,6 +349,11 @@ fn main() -> Result<()> {
                         "{failed} of {ran} training runs failed (their logs are beside their folders in {}); run again to resume",
                         a.runs.display()
                     );
+                }
+            }
+            if let Some(dir) = &a.ship {
+                for line in study::ship_best(&a.runs, dir)? {
+                    println!("study: shipped {line}");
                 }
             }
             study::study(study::StudyRequest {

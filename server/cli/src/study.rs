@@ -595,6 +595,53 @@ fn best_run<'a>(runs: &'a [Run], teams: &str, variant: &str) -> Option<&'a Run> 
         })
 }
 
+/// Copies the best seed (by selection score) of every Table 1 model that has a finished run into
+/// `dir/<variant>-<teams>/`: its checkpoint (`model.json`, `weights.bpk`) and a `provenance.json`
+/// naming the run, its seed and its score. Returns one line per model shipped.
+pub fn ship_best(runs_root: &Path, dir: &Path) -> Result<Vec<String>> {
+    let runs = discover(runs_root)?;
+    let mut keys: Vec<(String, String)> = runs
+        .iter()
+        .filter(|r| VARIANTS.contains(&r.variant.as_str()))
+        .map(|r| (r.teams.clone(), r.variant.clone()))
+        .collect();
+    keys.dedup();
+    let mut shipped = Vec::new();
+    for (teams, variant) in keys {
+        let Some(run) = best_run(&runs, &teams, &variant) else {
+            continue;
+        };
+        let from = crate::learn::resolve_checkpoint(&run.dir)?;
+        let to = dir.join(format!("{variant}-{teams}"));
+        std::fs::create_dir_all(&to).with_context(|| format!("creating {}", to.display()))?;
+        for file in ["model.json", "weights.bpk"] {
+            std::fs::copy(from.join(file), to.join(file)).with_context(|| {
+                format!("copying {} to {}", from.join(file).display(), to.display())
+            })?;
+        }
+        let seeds = runs
+            .iter()
+            .filter(|r| r.teams == teams && r.variant == variant)
+            .count();
+        let provenance = serde_json::json!({
+            "run": run.dir.display().to_string(),
+            "seed": run.seed,
+            "selection_win_rate": selection_score(run),
+            "seeds_considered": seeds,
+        });
+        std::fs::write(
+            to.join("provenance.json"),
+            serde_json::to_string_pretty(&provenance)?,
+        )?;
+        shipped.push(format!(
+            "{variant}-{teams}: seed {} of {seeds} (selection win rate {})",
+            run.seed,
+            selection_score(run).map_or("-".into(), |s| format!("{s:.2}"))
+        ));
+    }
+    Ok(shipped)
+}
+
 /// Figure 4 and the budget curves on the best seeds; returns the claims lines of Figure 4.
 fn write_effects(req: &StudyRequest, runs: &[Run]) -> Result<Vec<String>> {
     let load =
@@ -972,6 +1019,23 @@ mod tests {
         std::fs::write(root.join("2v2/hard/seed-3/done"), "").unwrap();
         let runs = discover(&root).unwrap();
         assert_eq!(best_run(&runs, "2v2", "hard").unwrap().seed, 3);
+        // Shipping copies the best finished seed's checkpoint with its provenance.
+        for k in [1, 2, 3] {
+            let best = root.join(format!("2v2/hard/seed-{k}/best"));
+            std::fs::write(best.join("model.json"), format!("{{\"seed\": {k}}}")).unwrap();
+            std::fs::write(best.join("weights.bpk"), [k as u8]).unwrap();
+        }
+        let shipped = root.join("shipped");
+        let lines = ship_best(&root, &shipped).unwrap();
+        assert_eq!(lines.len(), 1, "{lines:?}");
+        let model = std::fs::read_to_string(shipped.join("hard-2v2/model.json")).unwrap();
+        assert_eq!(model, "{\"seed\": 3}");
+        let provenance: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(shipped.join("hard-2v2/provenance.json")).unwrap(),
+        )
+        .unwrap();
+        assert_eq!(provenance["seed"], 3);
+        assert_eq!(provenance["seeds_considered"], 4);
         let _ = std::fs::remove_dir_all(&root);
     }
 }
