@@ -729,7 +729,12 @@ fn write_claims(
                     (std::cmp::Ordering::Greater, Some(p)) if p < 0.05 => "reproduced",
                     (std::cmp::Ordering::Greater, _) => "not significant",
                     (std::cmp::Ordering::Equal, _) => "not reproduced (equal)",
-                    (std::cmp::Ordering::Less, _) => "not reproduced (the other way)",
+                    (std::cmp::Ordering::Less, Some(p)) if p < 0.05 => {
+                        "not reproduced (significantly the other way)"
+                    }
+                    (std::cmp::Ordering::Less, _) => {
+                        "not reproduced (the other way, not significant)"
+                    }
                 };
                 let _ = writeln!(
                     md,
