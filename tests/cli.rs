@@ -564,22 +564,35 @@ fn serve_refuses_bad_numbers_and_short_tokens_naming_the_flag() {
     );
 }
 
-/// A copy of a shipped model as `runs/<teams>/<variant>/seed-<k>` with its training metrics.
+/// A copy of a shipped 2v2 model as `runs/2v2/<variant>/seed-<k>` with its training metrics.
 fn study_run(root: &std::path::Path, variant: &str, seed: u64) {
     let repo = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..");
-    let dir = root.join("2v2").join(variant).join(format!("seed-{seed}"));
-    let best = dir.join("best");
-    std::fs::create_dir_all(&best).unwrap();
-    let model = repo.join("assets/models").join(format!("{variant}-2v2"));
-    for entry in std::fs::read_dir(&model).unwrap() {
-        let entry = entry.unwrap();
-        std::fs::copy(entry.path(), best.join(entry.file_name())).unwrap();
-    }
+    let dir = study_copy(
+        root,
+        "2v2",
+        variant,
+        seed,
+        &format!("assets/models/{variant}-2v2"),
+    );
     std::fs::copy(
         repo.join(format!("docs/results/metrics-{variant}-2v2.jsonl")),
         dir.join("metrics.jsonl"),
     )
     .unwrap();
+}
+
+/// A copy of the checkpoint `source` (relative to the repository) as
+/// `runs/<teams>/<name>/seed-<k>/best`; returns the run folder.
+fn study_copy(root: &std::path::Path, teams: &str, name: &str, seed: u64, source: &str) -> PathBuf {
+    let repo = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let dir = root.join(teams).join(name).join(format!("seed-{seed}"));
+    let best = dir.join("best");
+    std::fs::create_dir_all(&best).unwrap();
+    for entry in std::fs::read_dir(repo.join(source)).unwrap() {
+        let entry = entry.unwrap();
+        std::fs::copy(entry.path(), best.join(entry.file_name())).unwrap();
+    }
+    dir
 }
 
 #[test]
@@ -593,6 +606,25 @@ fn study_writes_table1_and_figure3_from_runs_over_seeds() {
     }
     // A second hard seed (the same checkpoint) so that the table has a spread to compute.
     study_run(&root, "hard", 2);
+    // Hard 3v3 (Figure 4's Strategy plot), the concept ablations and the observation frame.
+    study_copy(&root, "3v3", "hard", 1, "assets/models/hard-3v3");
+    for (name, source) in [
+        ("abl-rst", "hard-2v2-rst"),
+        ("abl-rtpo", "hard-2v2-rtpo"),
+        ("abl-po", "hard-2v2-po"),
+        ("hard-world", "hard-2v2-world"),
+        ("base-world", "base-2v2-world"),
+    ] {
+        study_copy(&root, "2v2", name, 1, &format!("assets/ablations/{source}"));
+    }
+    // A run still training is left out, and the summary says so.
+    std::fs::create_dir_all(root.join("2v2/soft/seed-2/latest")).unwrap();
+    let readme = out.with_extension("README.md");
+    std::fs::write(
+        &readme,
+        "# Title\n\nbefore\n<!-- intervene study: begin -->\nold results\n<!-- intervene study: end -->\nafter\n",
+    )
+    .unwrap();
     let o = intervene(&[
         "study",
         "--runs",
@@ -601,8 +633,82 @@ fn study_writes_table1_and_figure3_from_runs_over_seeds() {
         out.to_str().unwrap(),
         "-n",
         "6",
+        "--readme",
+        readme.to_str().unwrap(),
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
+    // Every table and plot is written.
+    for file in [
+        "table1.md",
+        "table1.json",
+        "fig3.md",
+        "fig3-2v2.svg",
+        "fig3-2v2.png",
+        "claims.md",
+        "summary.md",
+        "table3-interventions.md",
+        "table3-concepts.md",
+        "frame.md",
+        "fig4.md",
+        "fig4-strategy.svg",
+        "fig4-strategy.png",
+        "budget.md",
+        "budget.svg",
+        "budget.png",
+    ] {
+        let len = std::fs::metadata(out.join(file)).map_or(0, |m| m.len());
+        assert!(len > 0, "study wrote no {file}");
+    }
+    let concepts = std::fs::read_to_string(out.join("table3-concepts.md")).unwrap();
+    for want in [
+        "| 2v2 | `sim` | abl-rst | R, S, T |",
+        "| 2v2 | `real` | abl-po | P, O |",
+    ] {
+        assert!(
+            concepts.contains(want),
+            "table3-concepts.md lacks {want}:\n{concepts}"
+        );
+    }
+    let frame = std::fs::read_to_string(out.join("frame.md")).unwrap();
+    assert!(frame.contains("| 2v2 | `sim` | hard |") && frame.contains("| 2v2 | `real` | base |"));
+    let fig4 = std::fs::read_to_string(out.join("fig4.md")).unwrap();
+    assert!(
+        fig4.contains("Range") && fig4.contains("Target") && fig4.contains("Strategy"),
+        "{fig4}"
+    );
+    // The README's section comes from summary.md, and nothing around it changes.
+    let summary = std::fs::read_to_string(out.join("summary.md")).unwrap();
+    assert!(
+        summary.contains("Still training, so left out: 2v2/soft/seed-2"),
+        "{summary}"
+    );
+    assert!(summary.contains("| 2v2 | hard | 2 |"), "{summary}");
+    assert!(
+        summary.contains("| hard beats base | 2v2 `sim` |"),
+        "{summary}"
+    );
+    let rewritten = std::fs::read_to_string(&readme).unwrap();
+    assert!(rewritten.starts_with("# Title\n\nbefore\n<!-- intervene study: begin -->\n"));
+    assert!(rewritten.ends_with("<!-- intervene study: end -->\nafter\n"));
+    assert!(rewritten.contains(summary.trim_end()) && !rewritten.contains("old results"));
+    std::fs::write(&readme, "no markers\n").unwrap();
+    let o = intervene(&[
+        "study",
+        "--runs",
+        root.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "-n",
+        "2",
+        "--readme",
+        readme.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("has no study section"),
+        "{}",
+        stderr(&o)
+    );
     let table = std::fs::read_to_string(out.join("table1.md")).unwrap();
     for want in [
         "## 2v2, `sim`",
@@ -638,7 +744,7 @@ fn study_writes_table1_and_figure3_from_runs_over_seeds() {
         "| hard beats base | 2v2 `sim` |",
         "| hard beats soft | 2v2 `real` |",
         "| intervention helps more under the shift | 2v2 |",
-        "Not tested by these runs yet",
+        "| dropping Orientation and Position hurts most | 2v2 `sim` |",
     ] {
         assert!(claims.contains(want), "claims.md lacks {want}:\n{claims}");
     }

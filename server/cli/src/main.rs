@@ -82,6 +82,10 @@ struct StudyArgs {
     /// into this folder as <variant>-<teams>/, the dashboard's models (e.g. assets/models).
     #[arg(long)]
     ship: Option<PathBuf>,
+    /// Also rewrite the results section of this markdown file (between the lines
+    /// `<!-- intervene study: begin -->` and `<!-- intervene study: end -->`) with summary.md.
+    #[arg(long)]
+    readme: Option<PathBuf>,
 }
 
 #[derive(Args, Debug)]
@@ -362,6 +366,7 @@ fn main() -> Result<()> {
                 episodes: a.episodes,
                 seed: a.seed,
                 device,
+                readme: a.readme,
             })
         }
         Command::Train(a) => {

@@ -25,6 +25,10 @@
 //!   P, O; runs named `abl-rst`, `abl-rtpo`, `abl-po`) against the full hard model;
 //! - `frame.md`: the observation-frame ablation (`hard-world`, `base-world` against the
 //!   egocentric `hard` and `base`);
+//! - `summary.md`: the runs the tables rest on (and those left out), Table 1's win rates in one
+//!   table, and the claims; with `--readme FILE` it also replaces the section of FILE between
+//!   the `<!-- intervene study: begin -->` and `<!-- intervene study: end -->` lines, so the
+//!   README's results come from this output;
 //! - `fig4.md`, `fig4-strategy.svg` / `.png`, `budget.md`, `budget.svg` / `.png`: the behavioural
 //!   effects of interventions and the intervention-budget curves ([`crate::study_effects`]), on
 //!   the best seed of each hard (and soft) model.
@@ -62,6 +66,9 @@ pub struct StudyRequest {
     pub seed: u64,
     /// Compute device.
     pub device: Device,
+    /// A markdown file (the README) whose section between [`README_BEGIN`] and [`README_END`]
+    /// is rewritten with `summary.md`.
+    pub readme: Option<PathBuf>,
 }
 
 /// The models of Table 1, in table order.
@@ -85,9 +92,18 @@ struct Run {
     dir: PathBuf,
 }
 
+/// What `discover` found under a runs root.
+struct Discovered {
+    /// Finished runs (and bare checkpoints), sorted.
+    runs: Vec<Run>,
+    /// Runs still training (`<teams>/<variant>/seed-<k>`), left out of every table.
+    training: Vec<String>,
+}
+
 /// Every `RUNS/<teams>/<variant>/seed-<k>` folder, sorted.
-fn discover(root: &Path) -> Result<Vec<Run>> {
+fn discover(root: &Path) -> Result<Discovered> {
     let mut runs = Vec::new();
+    let mut training = Vec::new();
     // The sub-folders of `p` with their names, sorted.
     let entries = |p: &Path| -> Result<Vec<(PathBuf, String)>> {
         let mut v: Vec<(PathBuf, String)> = std::fs::read_dir(p)
@@ -117,6 +133,7 @@ fn discover(root: &Path) -> Result<Vec<Run>> {
                 };
                 if dir.join("latest").exists() && !dir.join("done").exists() {
                     println!("study: leaving out {} (still training)", dir.display());
+                    training.push(format!("{teams}/{variant}/{name}"));
                     continue;
                 }
                 runs.push(Run {
@@ -135,7 +152,7 @@ fn discover(root: &Path) -> Result<Vec<Run>> {
             root.display()
         );
     }
-    Ok(runs)
+    Ok(Discovered { runs, training })
 }
 
 /// One seed's evaluation on one profile.
@@ -217,7 +234,13 @@ fn fisher_of(a: &[bool], b: &[bool]) -> f64 {
 
 /// Runs `intervene study`.
 pub fn study(req: StudyRequest) -> Result<()> {
-    let runs = discover(&req.runs)?;
+    if let Some(readme) = &req.readme {
+        // Refused before the evaluations, not after.
+        let text = std::fs::read_to_string(readme)
+            .with_context(|| format!("reading {}", readme.display()))?;
+        marked_section(&text, readme)?;
+    }
+    let Discovered { runs, training } = discover(&req.runs)?;
     std::fs::create_dir_all(&req.out).with_context(|| format!("creating {}", req.out.display()))?;
     let mut rows: Vec<Row> = Vec::new();
     for profile in ["sim", "real"] {
@@ -360,8 +383,154 @@ pub fn study(req: StudyRequest) -> Result<()> {
     write_intervention_ablation(&req, &table_rows, &runs)?;
     let effects = write_effects(&req, &runs)?;
     let more: Vec<String> = concept_ablation.into_iter().chain(effects).collect();
-    write_claims(&req, &table_rows, &tests, &more)?;
+    let claims = write_claims(&req, &table_rows, &tests, &more)?;
+    let summary = write_summary(&req, &table_rows, &runs, &training, &claims)?;
+    if let Some(readme) = &req.readme {
+        replace_marked_section(readme, &summary)?;
+        println!("study: results section of {} rewritten", readme.display());
+    }
     println!("study: tables and figures in {}", req.out.display());
+    Ok(())
+}
+
+/// The markers around the README's study section, which `--readme` rewrites.
+const README_BEGIN: &str = "<!-- intervene study: begin -->";
+const README_END: &str = "<!-- intervene study: end -->";
+
+/// `summary.md`: the runs the tables rest on, Table 1's win rates in one table, and the claims
+/// (the README's results section, `--readme`). Returns the text.
+fn write_summary(
+    req: &StudyRequest,
+    rows: &[Row],
+    runs: &[Run],
+    training: &[String],
+    claims: &str,
+) -> Result<String> {
+    // Runs per setup and model, in table order.
+    let mut per_model: Vec<((usize, String, usize, String), usize)> = Vec::new();
+    for r in runs {
+        let total = r
+            .teams
+            .parse::<intervene_sim::Teams>()
+            .map_or(0, |t| t.total());
+        let order = VARIANTS.iter().position(|v| *v == r.variant).unwrap_or(9);
+        let key = (total, r.teams.clone(), order, r.variant.clone());
+        match per_model.iter_mut().find(|(k, _)| *k == key) {
+            Some((_, n)) => *n += 1,
+            None => per_model.push((key, 1)),
+        }
+    }
+    per_model.sort();
+    let listed: Vec<String> = per_model
+        .iter()
+        .map(|((_, t, _, v), n)| format!("{t} {v} x{n}"))
+        .collect();
+    let mut md = format!(
+        "Written by `intervene study --runs {} --out {} -n {} --seed {}`. {} finished runs: {}.",
+        req.runs.display(),
+        req.out.display(),
+        req.episodes,
+        req.seed,
+        runs.len(),
+        listed.join(", ")
+    );
+    if training.is_empty() {
+        md.push_str(" No run is still training.\n\n");
+    } else {
+        let _ = write!(
+            md,
+            " Still training, so left out: {}.\n\n",
+            training.join(", ")
+        );
+    }
+    let _ = writeln!(
+        md,
+        "Win rates (mean (std) over seeds, {} episodes per seed and arm; \"oracle\": the paper's corrective oracle on every concept the model has; details in `{}/table1.md`):\n\n| teams | model | seeds | `sim` | `sim`, oracle | `real` | `real`, oracle |\n|---|---|---|---|---|---|---|",
+        req.episodes,
+        req.out.display()
+    );
+    let mut keys: Vec<(usize, &str, usize, &str)> = rows
+        .iter()
+        .map(|r| {
+            (
+                r.teams
+                    .parse::<intervene_sim::Teams>()
+                    .map_or(0, |t| t.total()),
+                r.teams.as_str(),
+                VARIANTS.iter().position(|v| *v == r.variant).unwrap_or(9),
+                r.variant.as_str(),
+            )
+        })
+        .collect();
+    keys.sort();
+    keys.dedup();
+    let cell = |teams: &str, variant: &str, profile: &str| {
+        let row = rows
+            .iter()
+            .find(|r| r.teams == teams && r.variant == variant && r.profile == profile);
+        let mean_std = |m: f64, s: Option<f64>, n: usize| match s {
+            Some(s) if n > 1 => format!("{m:.3} ({s:.3})"),
+            _ => format!("{m:.3}"),
+        };
+        let plain = row.map_or("-".into(), |r| {
+            mean_std(r.win_rate_mean, Some(r.win_rate_std), r.seeds.len())
+        });
+        let oracle = row
+            .and_then(|r| {
+                r.intervened_mean
+                    .map(|m| mean_std(m, r.intervened_std, r.seeds.len()))
+            })
+            .unwrap_or_else(|| "-".into());
+        (plain, oracle, row.map_or(0, |r| r.seeds.len()))
+    };
+    for (_, teams, _, variant) in keys {
+        let (sim, sim_o, n) = cell(teams, variant, "sim");
+        let (real, real_o, _) = cell(teams, variant, "real");
+        let _ = writeln!(
+            md,
+            "| {teams} | {variant} | {n} | {sim} | {sim_o} | {real} | {real_o} |"
+        );
+    }
+    // The claims table, without its title.
+    let body = claims.split_once("\n\n").map_or(claims, |(_, rest)| rest);
+    let _ = write!(
+        md,
+        "\n**The paper's claims** (`{}/claims.md`). {body}",
+        req.out.display()
+    );
+    std::fs::write(req.out.join("summary.md"), &md)?;
+    Ok(md)
+}
+
+/// Where [`README_BEGIN`] and [`README_END`] lie in `text` (read from `path`).
+fn marked_section(text: &str, path: &Path) -> Result<(usize, usize)> {
+    let (Some(begin), Some(end)) = (text.find(README_BEGIN), text.find(README_END)) else {
+        bail!(
+            "{} has no study section: put the lines {README_BEGIN} and {README_END} where the results go",
+            path.display()
+        );
+    };
+    if end < begin {
+        bail!(
+            "{}: {README_END} comes before {README_BEGIN}",
+            path.display()
+        );
+    }
+    Ok((begin, end))
+}
+
+/// Replaces what lies between [`README_BEGIN`] and [`README_END`] in `path` with `text`.
+fn replace_marked_section(path: &Path, text: &str) -> Result<()> {
+    let old =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let (begin, end) = marked_section(&old, path)?;
+    let new = format!(
+        "{}{README_BEGIN}\n{}\n{}",
+        &old[..begin],
+        text.trim_end(),
+        &old[end..]
+    );
+    std::fs::write(path, new).with_context(|| format!("writing {}", path.display()))?;
     Ok(())
 }
 
@@ -476,6 +645,9 @@ Win rate, mean (std) over seeds, {} episodes per seed; Fisher's exact test of ea
         .map(|r| (r.teams.as_str(), r.profile.as_str()))
         .collect();
     keys.dedup();
+    if keys.is_empty() {
+        md.push_str("\nNo concept-ablation runs yet (folders `<teams>/abl-rst/seed-<k>`, `abl-rtpo`, `abl-po`).\n");
+    }
     for (teams, profile) in keys {
         let hard = table
             .iter()
@@ -547,6 +719,7 @@ Win rate, mean (std) over seeds, {} episodes per seed; Fisher's exact test, seed
 ",
         req.episodes
     );
+    let mut written = 0;
     for w in ablations {
         let Some((_, ego_name)) = FRAME_ABLATIONS.iter().find(|f| f.0 == w.variant) else {
             continue;
@@ -570,6 +743,10 @@ Win rate, mean (std) over seeds, {} episodes per seed; Fisher's exact test, seed
             w.seeds.len(),
             fisher_of(&pooled_wins(w), &pooled_wins(e))
         );
+        written += 1;
+    }
+    if written == 0 {
+        md.push_str("\nNo observation-frame runs yet (folders `<teams>/hard-world/seed-<k>`, `base-world`, beside the egocentric `hard` and `base`).\n");
     }
     std::fs::write(req.out.join("frame.md"), md)?;
     Ok(())
@@ -599,7 +776,7 @@ fn best_run<'a>(runs: &'a [Run], teams: &str, variant: &str) -> Option<&'a Run> 
 /// `dir/<variant>-<teams>/`: its checkpoint (`model.json`, `weights.bpk`) and a `provenance.json`
 /// naming the run, its seed and its score. Returns one line per model shipped.
 pub fn ship_best(runs_root: &Path, dir: &Path) -> Result<Vec<String>> {
-    let runs = discover(runs_root)?;
+    let runs = discover(runs_root)?.runs;
     let mut keys: Vec<(String, String)> = runs
         .iter()
         .filter(|r| VARIANTS.contains(&r.variant.as_str()))
@@ -690,13 +867,14 @@ fn write_effects(req: &StudyRequest, runs: &[Run]) -> Result<Vec<String>> {
 /// evaluation's).
 const CALIBRATION_SEED: u64 = 0xca11b;
 
-/// The paper's claims against Table 1: reproduced, not significant, or not reproduced.
+/// The paper's claims against Table 1: reproduced, not significant, or not reproduced (`claims.md`,
+/// whose text it returns).
 fn write_claims(
     req: &StudyRequest,
     rows: &[Row],
     tests: &[Comparison],
     more: &[String],
-) -> Result<()> {
+) -> Result<String> {
     let find = |teams: &str, profile: &str, variant: &str| {
         rows.iter()
             .find(|r| r.teams == teams && r.profile == profile && r.variant == variant)
@@ -807,8 +985,8 @@ fn write_claims(
     if !more.iter().any(|l| l.contains("Orientation and Position")) {
         md.push_str("\nNot tested by these runs yet: dropping Orientation and Position hurts most (needs every concept-ablation run of a setup).\n");
     }
-    std::fs::write(req.out.join("claims.md"), md)?;
-    Ok(())
+    std::fs::write(req.out.join("claims.md"), &md)?;
+    Ok(md)
 }
 
 /// Learning curves over seeds, steps to 0.8 and the spread of final win rates.
@@ -1016,13 +1194,13 @@ mod tests {
         seed(2, Some(0.93), false);
         seed(3, Some(0.99), true); // still training: left out
         seed(4, None, false);
-        let runs = discover(&root).unwrap();
+        let runs = discover(&root).unwrap().runs;
         let seeds: Vec<u64> = runs.iter().map(|r| r.seed).collect();
         assert_eq!(seeds, [1, 2, 4]);
         assert_eq!(best_run(&runs, "2v2", "hard").unwrap().seed, 2);
         assert!(best_run(&runs, "3v3", "hard").is_none());
         std::fs::write(root.join("2v2/hard/seed-3/done"), "").unwrap();
-        let runs = discover(&root).unwrap();
+        let runs = discover(&root).unwrap().runs;
         assert_eq!(best_run(&runs, "2v2", "hard").unwrap().seed, 3);
         // Shipping copies the best finished seed's checkpoint with its provenance.
         for k in [1, 2, 3] {
