@@ -4,7 +4,10 @@
 //! - 2v2 hard, soft and base, 5 seeds, 3M environment steps (6M samples);
 //! - 3v3 and 5v5 hard, soft and base, 3 seeds, 2M environment steps (6M and 10M samples);
 //! - Table 3's concept ablations (R,S,T; R,T,P,O; P,O) on 2v2 and 3v3, 3 seeds;
-//! - the observation-frame ablation (world frame), hard and base on 2v2, 3 seeds.
+//! - the observation-frame ablation (world frame), hard and base on 2v2, 3 seeds;
+//!
+//! every ablation as long as the full models of its team size (3M or 2M environment steps), so
+//! that Table 3 and the frame table compare equal budgets.
 //!
 //! Each job is `intervene train` in a child process on `RUNS/<teams>/<name>/seed-<k>/`, with
 //! its output in `seed-<k>.log` beside the folder. A finished job leaves `done` in its folder and
@@ -55,16 +58,25 @@ pub fn plan() -> Vec<Job> {
             model_args: args.iter().map(|s| s.to_string()).collect(),
         }
     };
+    // Environment steps per run: the ablations train as long as the full models they are
+    // compared with.
+    let env_steps = |teams: &str| if teams == "2v2" { 3_000_000 } else { 2_000_000 };
     let mut jobs = Vec::new();
-    for (teams, seeds, env_steps) in [
-        ("2v2", 1..=3, 3_000_000),
-        ("3v3", 1..=3, 2_000_000),
-        ("5v5", 1..=3, 2_000_000),
-        ("2v2", 4..=5, 3_000_000),
+    for (teams, seeds) in [
+        ("2v2", 1..=3),
+        ("3v3", 1..=3),
+        ("5v5", 1..=3),
+        ("2v2", 4..=5),
     ] {
         for seed in seeds {
             for model in ["hard", "base", "soft"] {
-                jobs.push(job(teams, model, seed, env_steps, &["--model", model]));
+                jobs.push(job(
+                    teams,
+                    model,
+                    seed,
+                    env_steps(teams),
+                    &["--model", model],
+                ));
             }
         }
     }
@@ -79,7 +91,7 @@ pub fn plan() -> Vec<Job> {
                     teams,
                     name,
                     seed,
-                    2_000_000,
+                    env_steps(teams),
                     &["--model", "hard", "--concepts", concepts],
                 ));
             }
@@ -92,7 +104,7 @@ pub fn plan() -> Vec<Job> {
                 "2v2",
                 &name,
                 seed,
-                3_000_000,
+                env_steps("2v2"),
                 &["--model", model, "--frame", "world"],
             ));
         }
@@ -268,6 +280,14 @@ mod tests {
             hard_5v5.samples, 10_000_000,
             "2M environment steps of 5 defenders"
         );
+        // Every ablation trains as long as the full models of its team size.
+        for j in &jobs {
+            let full = jobs
+                .iter()
+                .find(|f| f.teams == j.teams && f.name == "hard")
+                .unwrap();
+            assert_eq!(j.samples, full.samples, "{}", j.key());
+        }
     }
 
     #[test]
