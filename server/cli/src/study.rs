@@ -131,7 +131,9 @@ fn discover(root: &Path) -> Result<Discovered> {
                 let Some(seed) = name.strip_prefix("seed-").and_then(|s| s.parse().ok()) else {
                     continue;
                 };
-                if dir.join("latest").exists() && !dir.join("done").exists() {
+                let has_checkpoint = dir.join("latest").exists()
+                    || crate::study_train::checkpoint_state(&dir).is_some();
+                if has_checkpoint && !dir.join("done").exists() {
                     println!("study: leaving out {} (still training)", dir.display());
                     training.push(format!("{teams}/{variant}/{name}"));
                     continue;
@@ -542,6 +544,12 @@ fn write_table1(req: &StudyRequest, rows: &[Row], tests: &[Comparison]) -> Resul
         req.episodes, req.seed
     );
     let mut teams: Vec<&str> = rows.iter().map(|r| r.teams.as_str()).collect();
+    teams.sort_by_key(|t| {
+        (
+            t.parse::<intervene_sim::Teams>().map_or(0, |t| t.total()),
+            *t,
+        )
+    });
     teams.dedup();
     for t in teams {
         for profile in ["sim", "real"] {
@@ -557,8 +565,16 @@ fn write_table1(req: &StudyRequest, rows: &[Row], tests: &[Comparison]) -> Resul
                 .collect();
             ordered.sort_by_key(|r| VARIANTS.iter().position(|v| *v == r.variant).unwrap_or(9));
             for r in ordered {
+                // One seed has no spread: its std is "-", not 0.
+                let std = |s: f64| {
+                    if r.seeds.len() > 1 {
+                        format!("{s:.3}")
+                    } else {
+                        "-".into()
+                    }
+                };
                 let iv = match (r.intervened_mean, r.intervened_std) {
-                    (Some(m), Some(s)) => format!("{m:.3} ({s:.3})"),
+                    (Some(m), Some(s)) => format!("{m:.3} ({})", std(s)),
                     _ => "-".into(),
                 };
                 let mc = r.mcnemar_p.map_or("-".into(), |p| {
@@ -574,11 +590,11 @@ fn write_table1(req: &StudyRequest, rows: &[Row], tests: &[Comparison]) -> Resul
                 });
                 let _ = writeln!(
                     md,
-                    "| {} | {} | {:.3} ({:.3}) | {iv} | {mc} |{}",
+                    "| {} | {} | {:.3} ({}) | {iv} | {mc} |{}",
                     r.variant,
                     r.seeds.len(),
                     r.win_rate_mean,
-                    r.win_rate_std,
+                    std(r.win_rate_std),
                     crate::learn::concept_cells(&r.concept_errors_mean),
                 );
             }
@@ -886,10 +902,15 @@ fn write_claims(
             .map(|c| c.holm_p_value)
     };
     let mut teams: Vec<&str> = rows.iter().map(|r| r.teams.as_str()).collect();
-    teams.sort_by_key(|t| t.parse::<intervene_sim::Teams>().map_or(0, |t| t.total()));
+    teams.sort_by_key(|t| {
+        (
+            t.parse::<intervene_sim::Teams>().map_or(0, |t| t.total()),
+            *t,
+        )
+    });
     teams.dedup();
     let mut md = format!(
-        "# The paper's claims against these runs\n\nFrom `table1.md` ({} episodes per seed and arm). A comparison is *reproduced* when it goes the paper's way with a Holm-adjusted p below 0.05 (Fisher's exact test, seeds pooled), *not significant* when it goes that way without, and *not reproduced* when it goes the other way.\n\n| claim | setup | figures | verdict |\n|---|---|---|---|\n",
+        "# The paper's claims against these runs\n\nFrom `table1.md` ({} episodes per seed and arm). A comparison is *reproduced* when it goes the paper's way with a Holm-adjusted p below 0.05 (Fisher's exact test, seeds pooled), *not significant* when it goes that way without, and *not reproduced* when it goes the other way. \"Intervention helps more\" compares the oracle's per-episode gain (intervened minus plain win, on the same episodes, seeds pooled) between two setups with a two-sided z-test (uncorrected).\n\n| claim | setup | figures | verdict |\n|---|---|---|---|\n",
         req.episodes
     );
     for (claim, other) in [("hard beats base", "base"), ("hard beats soft", "soft")] {
@@ -916,11 +937,13 @@ fn write_claims(
                 };
                 let _ = writeln!(
                     md,
-                    "| {claim} | {t} `{profile}` | hard {:.3} ({} seeds) vs {other} {:.3} ({} seeds), Holm p = {} | {verdict} |",
+                    "| {claim} | {t} `{profile}` | hard {:.3} ({} {}) vs {other} {:.3} ({} {}), Holm p = {} | {verdict} |",
                     h.win_rate_mean,
                     h.seeds.len(),
+                    plural(h.seeds.len(), "seed"),
                     o.win_rate_mean,
                     o.seeds.len(),
+                    plural(o.seeds.len(), "seed"),
                     p.map_or("-".into(), |p| format!("{p:.4}")),
                 );
             }
@@ -946,35 +969,43 @@ fn write_claims(
             );
         }
     }
-    // Intervention gain (intervened - plain, hard) by setup.
+    // Intervention gain (intervened - plain, hard) by setup, and its per-episode values for the
+    // test between setups.
     let gain = |t: &str, profile: &str| {
-        find(t, profile, "hard").and_then(|h| h.intervened_mean.map(|m| m - h.win_rate_mean))
+        find(t, profile, "hard").and_then(|h| {
+            h.intervened_mean
+                .map(|m| (m - h.win_rate_mean, episode_gains(h), h.seeds.len()))
+        })
+    };
+    let verdict_of = |more: bool, p: f64| match (more, p < 0.05) {
+        (true, true) => "reproduced",
+        (true, false) => "not significant",
+        (false, true) => "not reproduced (significantly the other way)",
+        (false, false) => "not reproduced (the other way, not significant)",
     };
     for t in &teams {
-        if let (Some(sim), Some(real)) = (gain(t, "sim"), gain(t, "real")) {
-            let verdict = if real > sim {
-                "reproduced"
-            } else {
-                "not reproduced"
-            };
+        if let (Some((sim, gs, n)), Some((real, gr, _))) = (gain(t, "sim"), gain(t, "real")) {
+            let p = gain_difference_p(&gr, &gs);
             let _ = writeln!(
                 md,
-                "| intervention helps more under the shift | {t} | gain of the oracle (hard): `sim` {sim:+.3}, `real` {real:+.3} | {verdict} |"
+                "| intervention helps more under the shift | {t} | gain of the oracle (hard, {n} {}): `sim` {sim:+.3}, `real` {real:+.3}, p = {p:.4} | {} |",
+                plural(n, "seed"),
+                verdict_of(real > sim, p)
             );
         }
     }
-    if let Some(base) = teams.first().and_then(|t| gain(t, "sim").map(|g| (*t, g))) {
+    if let Some((base_t, (base_g, base_e, base_n))) =
+        teams.first().and_then(|t| gain(t, "sim").map(|g| (*t, g)))
+    {
         for t in teams.iter().skip(1) {
-            if let Some(g) = gain(t, "sim") {
-                let verdict = if g > base.1 {
-                    "reproduced"
-                } else {
-                    "not reproduced"
-                };
+            if let Some((g, e, n)) = gain(t, "sim") {
+                let p = gain_difference_p(&e, &base_e);
                 let _ = writeln!(
                     md,
-                    "| intervention helps more in larger teams | {t} vs {} `sim` | gain of the oracle (hard): {g:+.3} vs {:+.3} | {verdict} |",
-                    base.0, base.1
+                    "| intervention helps more in larger teams | {t} vs {base_t} `sim` | gain of the oracle (hard): {g:+.3} ({n} {}) vs {base_g:+.3} ({base_n} {}), p = {p:.4} | {} |",
+                    plural(n, "seed"),
+                    plural(base_n, "seed"),
+                    verdict_of(g > base_g, p)
                 );
             }
         }
@@ -987,6 +1018,70 @@ fn write_claims(
     }
     std::fs::write(req.out.join("claims.md"), &md)?;
     Ok(md)
+}
+
+/// The oracle's gain on each episode of a row (intervened win minus plain win: -1, 0 or 1), all
+/// seeds' episodes in turn.
+fn episode_gains(row: &Row) -> Vec<f64> {
+    row.seeds
+        .iter()
+        .flat_map(|s| {
+            s.intervened_wins
+                .iter()
+                .zip(&s.wins)
+                .map(|(&i, &w)| f64::from(u8::from(i)) - f64::from(u8::from(w)))
+        })
+        .collect()
+}
+
+/// Two-sided p-value of a z-test that two sets of per-episode gains have the same mean (Welch's
+/// standard error; the normal approximation, fine for hundreds of episodes or more). 1 when
+/// there is no spread to test.
+fn gain_difference_p(a: &[f64], b: &[f64]) -> f64 {
+    let moments = |x: &[f64]| {
+        let n = x.len() as f64;
+        let mean = x.iter().sum::<f64>() / n;
+        let var = x.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0);
+        (mean, var, n)
+    };
+    if a.len() < 2 || b.len() < 2 {
+        return 1.0;
+    }
+    let ((ma, va, na), (mb, vb, nb)) = (moments(a), moments(b));
+    let se = (va / na + vb / nb).sqrt();
+    if se == 0.0 {
+        return if ma == mb { 1.0 } else { 0.0 };
+    }
+    erfc(((ma - mb) / se).abs() / std::f64::consts::SQRT_2).min(1.0)
+}
+
+/// The complementary error function (Numerical Recipes' `erfcc`, relative error below 1.2e-7).
+fn erfc(x: f64) -> f64 {
+    let z = x.abs();
+    let t = 1.0 / (1.0 + 0.5 * z);
+    let poly = -z * z - 1.265_512_23
+        + t * (1.000_023_68
+            + t * (0.374_091_96
+                + t * (0.096_784_18
+                    + t * (-0.186_288_06
+                        + t * (0.278_868_07
+                            + t * (-1.135_203_98
+                                + t * (1.488_515_87 + t * (-0.822_152_23 + t * 0.170_872_77))))))));
+    let r = t * poly.exp();
+    if x >= 0.0 {
+        r
+    } else {
+        2.0 - r
+    }
+}
+
+/// `n` and `word`, plural when `n` is not 1.
+fn plural(n: usize, word: &str) -> String {
+    if n == 1 {
+        word.to_string()
+    } else {
+        format!("{word}s")
+    }
 }
 
 /// Learning curves over seeds, steps to 0.8 and the spread of final win rates.
@@ -1174,6 +1269,29 @@ fn write_intervention_ablation(req: &StudyRequest, rows: &[Row], runs: &[Run]) -
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_gain_test_tells_a_real_difference_from_noise() {
+        // erfc against known values.
+        for (x, want) in [
+            (0.0, 1.0),
+            (1.0, 0.157_299_207),
+            (1.959_964 / std::f64::consts::SQRT_2, 0.05),
+        ] {
+            assert!((erfc(x) - want).abs() < 1e-6, "erfc({x}) = {}", erfc(x));
+        }
+        assert!((erfc(-1.0) - (2.0 - 0.157_299_207)).abs() < 1e-6);
+        // Gains of 0.8 against 0.01 on 1000 episodes each: certain; equal sets: p = 1.
+        let gains = |n: usize, ones: usize| -> Vec<f64> {
+            (0..n).map(|i| if i < ones { 1.0 } else { 0.0 }).collect()
+        };
+        assert!(gain_difference_p(&gains(1000, 800), &gains(1000, 10)) < 1e-12);
+        assert!((gain_difference_p(&gains(1000, 100), &gains(1000, 100)) - 1.0).abs() < 1e-9);
+        // 0.10 against 0.08 on 1000 each: z = 1.57, p = 0.12.
+        let p = gain_difference_p(&gains(1000, 100), &gains(1000, 80));
+        assert!((p - 0.1165).abs() < 0.002, "{p}");
+        assert_eq!(gain_difference_p(&[1.0], &gains(10, 5)), 1.0);
+    }
 
     #[test]
     fn runs_in_training_are_left_out_and_the_best_seed_is_picked_by_selection_score() {

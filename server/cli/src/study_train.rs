@@ -199,7 +199,7 @@ fn run_job(exe: &Path, root: &Path, job: &Job, threads: usize) -> Result<()> {
         "--threads",
         &threads.to_string(),
     ]);
-    if dir.join("latest/state.json").exists() {
+    if checkpoint_state(&dir).is_some() {
         cmd.arg("--resume");
     } else {
         if dir.exists() {
@@ -234,9 +234,23 @@ fn run_job(exe: &Path, root: &Path, job: &Job, threads: usize) -> Result<()> {
     Ok(())
 }
 
-/// The samples a run's latest checkpoint has trained on (`latest/state.json`).
+/// The state file of a run's checkpoint: `latest/state.json`, or `latest.old/state.json` where a
+/// save was cut off between its two renames (which `train --resume` resumes from too).
+pub fn checkpoint_state(dir: &Path) -> Option<PathBuf> {
+    ["latest", "latest.old"]
+        .iter()
+        .map(|name| dir.join(name).join("state.json"))
+        .find(|p| p.exists())
+}
+
+/// The samples a run's latest checkpoint has trained on.
 fn trained_samples(dir: &Path) -> Result<u64> {
-    let path = dir.join("latest/state.json");
+    let path = checkpoint_state(dir).with_context(|| {
+        format!(
+            "{} holds no checkpoint (no latest/state.json)",
+            dir.display()
+        )
+    })?;
     let text =
         std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
     let state: serde_json::Value =
@@ -288,6 +302,28 @@ mod tests {
                 .unwrap();
             assert_eq!(j.samples, full.samples, "{}", j.key());
         }
+    }
+
+    #[test]
+    fn a_save_cut_off_between_its_renames_still_resumes() {
+        let dir = std::env::temp_dir().join(format!("intervene-cut-save-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        assert!(checkpoint_state(&dir).is_none());
+        std::fs::create_dir_all(dir.join("latest.old")).unwrap();
+        std::fs::write(dir.join("latest.old/state.json"), r#"{"global_step": 42}"#).unwrap();
+        assert_eq!(
+            checkpoint_state(&dir),
+            Some(dir.join("latest.old/state.json"))
+        );
+        assert_eq!(trained_samples(&dir).unwrap(), 42);
+        std::fs::create_dir_all(dir.join("latest")).unwrap();
+        std::fs::write(dir.join("latest/state.json"), r#"{"global_step": 43}"#).unwrap();
+        assert_eq!(
+            trained_samples(&dir).unwrap(),
+            43,
+            "latest/ wins over latest.old/"
+        );
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]
