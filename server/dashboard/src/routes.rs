@@ -49,7 +49,10 @@ pub fn app(state: Arc<AppState>) -> Router {
     Router::new()
         .merge(guarded)
         .fallback_service(web)
-        .layer(TraceLayer::new_for_http())
+        // Spans name the method and path only: the query holds the access token.
+        .layer(TraceLayer::new_for_http().make_span_with(|req: &Request| {
+            tracing::info_span!("request", method = %req.method(), path = %req.uri().path())
+        }))
         .with_state(state)
 }
 

@@ -47,16 +47,14 @@ pub struct AppState {
 }
 
 impl AppState {
-    /// A fresh session id: 16 hex digits, not guessable from the others.
+    /// A fresh session id: 16 hex digits, not guessable from the others: SipHash of a counter
+    /// under std's `RandomState`, whose keys come from the operating system's random source.
     pub(crate) fn new_session_id(&self) -> String {
-        let nanos = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map_or(0, |d| d.as_nanos() as u64);
+        use std::hash::{BuildHasher, Hasher};
         let n = self.id_counter.fetch_add(1, Ordering::Relaxed);
-        format!(
-            "{:016x}",
-            intervene_sim::rng::derive_seed(nanos ^ (std::process::id() as u64) << 32, n)
-        )
+        let mut h = std::collections::hash_map::RandomState::new().build_hasher();
+        h.write_u64(n);
+        format!("{:016x}", h.finish())
     }
 }
 

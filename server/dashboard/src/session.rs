@@ -37,6 +37,8 @@ struct Track {
     env: Env,
     agent: PolicyAgent,
     rng: Rng,
+    /// `rng` as it was before `step`'s actions were drawn (a fork redraws them from here).
+    rng_before: Rng,
     /// The policy's output on the current state (its actions run at the next step), with the
     /// nodes that operator overrides and the oracle forced in it.
     step: AgentStep,
@@ -61,13 +63,27 @@ impl Track {
         let nd = env.teams().defenders;
         let mut agent = PolicyAgent::new(&model.policy, nd, device);
         let mut rng = Rng::new(derive_seed(env.seed(), 7));
+        let rng_before = rng.clone();
         let step = act(&mut agent, &env, overrides, model, &mut rng);
         Self {
             env,
             agent,
             rng,
+            rng_before,
             step,
         }
+    }
+
+    /// The plain twin of this track: the same state, LSTM state and random streams, with the
+    /// current step taken again without any intervention (from the same draws).
+    fn plain_twin(&self) -> Self {
+        let mut twin = self.clone();
+        let mut rng = self.rng_before.clone();
+        twin.step = twin
+            .agent
+            .without_intervention(&self.step, Sampling::Sample, &mut rng);
+        twin.rng = rng;
+        twin
     }
 
     /// Executes the chosen actions, then lets the policy look at the new state under `overrides`.
@@ -77,6 +93,7 @@ impl Track {
             return false;
         }
         self.env.step(&self.step.actions);
+        self.rng_before = self.rng.clone();
         self.step = act(&mut self.agent, &self.env, overrides, model, &mut self.rng);
         true
     }
@@ -542,7 +559,7 @@ impl Session {
                 }
                 let step = self.main.env.steps();
                 self.twin = Some(Twin {
-                    track: self.main.clone(),
+                    track: self.main.plain_twin(),
                     forked_at: step,
                     diverged_at: None,
                 });

@@ -60,9 +60,12 @@ struct Bucket {
 
 impl Bucket {
     fn new(rate: f64) -> Self {
+        // Room for two seconds' worth, and never less than one message (a rate below 0.5/s would
+        // otherwise refuse everything).
+        let capacity = (2.0 * rate).max(1.0);
         Self {
-            tokens: 2.0 * rate,
-            capacity: 2.0 * rate,
+            tokens: capacity,
+            capacity,
             rate,
             last: Instant::now(),
         }
@@ -459,5 +462,26 @@ async fn run_session(socket: WebSocket, state: Arc<AppState>, slot: OwnedSemapho
             .is_err()
     {
         writer.abort();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Bucket;
+
+    #[test]
+    fn the_rate_limit_lets_a_burst_through_then_refuses_and_a_low_rate_still_lets_one_through() {
+        let mut b = Bucket::new(30.0);
+        assert_eq!(
+            (0..100).filter(|_| b.take()).count(),
+            60,
+            "two seconds' worth"
+        );
+        let mut slow = Bucket::new(0.4);
+        assert!(
+            slow.take(),
+            "a rate below 0.5/s still lets a first message through"
+        );
+        assert!(!slow.take());
     }
 }

@@ -493,6 +493,47 @@ async fn twins_without_overrides_stay_identical() {
 }
 
 #[tokio::test]
+async fn a_fork_with_an_override_held_gives_a_twin_free_of_it_from_the_fork_on() {
+    let s = server().await;
+    let (mut c, hello, _) = open(&s).await;
+    let ep = episode_on(&mut c, &hello, "hard", 11).await;
+    let g = group(&ep, "strategy", None).clone();
+    c.send(&json!({"type": "override", "defender": 0, "concept": "strategy", "value": "random"}))
+        .await
+        .unwrap();
+    c.recv_type("overrides", T).await.unwrap();
+    let before = step(&mut c).await;
+    assert_eq!(nodes(&before, 0, "applied", &g), [0.0, 0.0, 1.0]);
+    c.send(&json!({"type": "fork"})).await.unwrap();
+    c.recv_type("forked", T).await.unwrap();
+    let main = c
+        .recv_until(T, |m| m["type"] == "frame" && m["pane"] == "main")
+        .await
+        .unwrap();
+    let twin = twin_frame(&mut c).await;
+    assert_eq!(main["agents"], twin["agents"], "the same state at the fork");
+    // The twin's step at the fork is the plain policy's: nothing forced, the distribution the
+    // main pane shows as its un-intervened one.
+    let t0 = &twin["defenders"][0];
+    assert!(t0["overridden"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .all(|x| x == false));
+    assert!(t0["probs_plain"].is_null());
+    assert_eq!(t0["probs"], main["defenders"][0]["probs_plain"]);
+    assert_eq!(t0["predicted"], main["defenders"][0]["predicted"]);
+    assert_eq!(t0["applied"], t0["predicted"]);
+    assert_ne!(nodes(&twin, 0, "applied", &g), [0.0, 0.0, 1.0]);
+    assert!(main["twin"]["action_tv"][0].as_f64().unwrap() > 1e-4);
+    assert_eq!(
+        twin["defenders"][1], main["defenders"][1],
+        "defender 1 was not forced"
+    );
+    s.shutdown().await;
+}
+
+#[tokio::test]
 async fn every_malformed_message_gets_an_error_and_the_session_survives() {
     let s = server().await;
     let (mut c, hello, _) = open(&s).await;

@@ -302,6 +302,47 @@ impl PolicyAgent {
         )
     }
 
+    /// The last step again without any intervention: the heads run once more on that step's
+    /// halfway point (nothing is re-encoded, the recurrent state does not change), and the
+    /// actions are drawn from `rng`. `step` is what [`PolicyAgent::act_with_oracle`] returned for
+    /// it (its predictions, the oracle's values and validity are kept). A fork's plain twin
+    /// starts from this, with `rng` in the state the intervened step drew from, so both twins
+    /// use the same draws. Returns `step` unchanged before the first step.
+    pub fn without_intervention(
+        &mut self,
+        step: &AgentStep,
+        sampling: Sampling,
+        rng: &mut Rng,
+    ) -> AgentStep {
+        let Some((encoded, _)) = self.last.clone() else {
+            return step.clone();
+        };
+        let rows = self.n_defenders;
+        let j = self.policy.schema().len();
+        let out = self.policy.heads(encoded.clone(), None);
+        let probs: Vec<f32> = softmax(out.logits, 1)
+            .into_data()
+            .try_to_vec()
+            .expect("f32 probabilities");
+        let values: Vec<f32> = out.value.into_data().try_to_vec().expect("f32 values");
+        self.last = Some((encoded, NodeOverrides::none(rows, j)));
+        let actions = probs
+            .chunks_exact(Action::COUNT)
+            .map(|p| Action::from_index(choose(p, sampling, rng)))
+            .collect();
+        AgentStep {
+            actions,
+            probs,
+            values,
+            predicted: step.predicted.clone(),
+            applied: step.predicted.clone(),
+            oracle: step.oracle.clone(),
+            valid: step.valid.clone(),
+            forced: vec![0.0; rows * j],
+            probs_plain: Vec::new(),
+        }
+    }
+
     /// The policy.
     pub fn policy(&self) -> &ConceptPolicy {
         &self.policy
