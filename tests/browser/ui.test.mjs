@@ -51,6 +51,9 @@ test('a batch result goes stale when its episode, model, intervention or session
   assert.equal(key, interventionKey({ ...m, oracle: ['target'] }));
   assert.notEqual(key, interventionKey({ ...m, oracle_mode: 'overwrite' }));
   assert.equal(interventionKey({ overrides: [], oracle: [], oracle_mode: 'corrective' }), interventionKey({ overrides: [], oracle: [], oracle_mode: 'overwrite' }));
+  // A one-step override is not part of what a batch compares (the server leaves it out too).
+  const once = { defender: 1, concept: 'strategy', value: 'left', mode: 'once' };
+  assert.equal(interventionKey({ ...m, overrides: [...m.overrides, once] }), key);
   const tie = { session: 's', episode: 3, model: 'hard-2v2', key };
   assert.deepEqual(staleReasons(tie, { ...tie }), []);
   assert.match(staleReasons(tie, { ...tie, episode: 4 })[0], /episode 3/);

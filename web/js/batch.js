@@ -1,5 +1,6 @@
 // Batch comparison: the "Compare N episodes" control and its "Run batch" button, the progress
-// bar, and the result (the two win rates with their 95% intervals and Fisher's p).
+// bar, and the result (the two win rates with their 95% intervals, McNemar's p on the paired
+// episodes, and Fisher's p).
 // A result is tied to what it compared: the episode and model it was asked in (the result's
 // `episode` and `model`) and the intervention then in force, shown as the override chips show it
 // (counting defenders and opponents from 1). When any of them changes (a new episode, another
@@ -12,9 +13,17 @@ import * as P from './protocol.js';
 import { $, h, clear, fmt, setText } from './dom.js';
 import { oracleText, overrideText } from './overrides.js';
 
-/** The intervention of an overrides message as a string, equal for equal interventions. */
+/**
+ * The overrides a batch compares: the held ones (a one-step override is gone before a batch's
+ * first episode, and the server leaves it out too).
+ */
+export function heldOverrides(m) {
+  return m.overrides.filter((o) => o.mode !== 'once');
+}
+
+/** The intervention of an overrides message as a batch compares it, as a string, equal for equal interventions. */
 export function interventionKey(m) {
-  const overrides = m.overrides
+  const overrides = heldOverrides(m)
     .map((o) => JSON.stringify([o.defender, o.concept, o.opponent ?? null, o.value, o.mode]))
     .sort();
   const oracle = [...m.oracle].sort();
@@ -68,7 +77,7 @@ function row(name, p, cls, testid) {
  */
 function interventionChips(r, asked) {
   if (!asked) return [h('strong', { title: r.intervention }, r.intervention || 'none')];
-  const chips = asked.overrides.overrides.map((o) => h('span', { class: 'override-chip small-chip' }, overrideText(asked.schema, o)));
+  const chips = heldOverrides(asked.overrides).map((o) => h('span', { class: 'override-chip small-chip' }, overrideText(asked.schema, o)));
   const oracle = oracleText(asked.schema, asked.overrides);
   if (oracle) chips.push(h('span', { class: 'oracle-chip small-chip' }, oracle));
   if (!chips.length) chips.push(h('strong', {}, 'none'));
@@ -78,7 +87,9 @@ function interventionChips(r, asked) {
 /** Shows a batch result; `asked` is what was in force when it was asked ({ overrides, schema }), if known. */
 export function renderBatchResult(el, r, asked) {
   clear(el);
-  const p = r.fisher_p;
+  const p = r.mcnemar_p;
+  const fisher = r.fisher_p;
+  const pText = (x) => `p = ${x < 0.001 ? x.toExponential(2) : fmt(x, 3)}`;
   const verdict = p < 0.05 ? 'the difference is significant at 0.05' : 'no significant difference at 0.05';
   const where = [r.episode !== undefined ? `episode ${r.episode}` : null, r.model ?? null].filter(Boolean).join(' · ');
   el.append(
@@ -98,9 +109,11 @@ export function renderBatchResult(el, r, asked) {
     h(
       'p',
       { class: 'small-text' },
-      'Fisher exact test (two-sided): ',
-      h('strong', { dataset: { testid: 'batch-fisher-p' } }, `p = ${p < 0.001 ? p.toExponential(2) : fmt(p, 3)}`),
-      `, ${verdict}. `,
+      h('span', { title: 'Both arms play the same episode seeds, so the test compares them episode by episode' }, 'McNemar exact test on the paired episodes (two-sided): '),
+      h('strong', { dataset: { testid: 'batch-mcnemar-p' } }, pText(p)),
+      `, ${verdict}; Fisher exact test: `,
+      h('span', { dataset: { testid: 'batch-fisher-p' } }, pText(fisher)),
+      '. ',
       h('span', { class: 'muted' }, `${r.episodes} episodes per arm, seed ${r.seed_exact ?? r.seed}.`),
     ),
   );
@@ -125,10 +138,13 @@ export class BatchPanel {
     this.asked = null;
     /** What the result on screen is tied to (the same fields), or null. */
     this.tie = null;
+    /** Whether a batch asked from here is running (its result not yet in). */
+    this.running = false;
     this.run.addEventListener('click', () => this.start());
     store.on('episode', () => this.markStale());
     store.on('overrides', () => this.markStale());
     store.on('hello', (m) => {
+      this.setRunning(false);
       this.markStale();
       const max = m.limits.max_batch_episodes;
       this.episodes.max = String(max);
@@ -140,7 +156,7 @@ export class BatchPanel {
     });
     store.on('batch_result', (m) => {
       this.progress.classList.add('hidden');
-      setText(this.run, 'Run batch');
+      this.setRunning(false);
       const a = this.asked;
       const episode = m.episode ?? (a ? a.episode : undefined);
       // The snapshot describes this result if it was taken in the result's episode.
@@ -150,8 +166,20 @@ export class BatchPanel {
       this.markStale();
     });
     store.on('error', (m) => {
-      if (m.code === 'busy') setText(this.run, 'Run batch');
+      // The server was already running a batch (asked before a reconnect, say): this request
+      // was refused, and the one running keeps what it was asked with.
+      if (m.code === 'busy' && this.running) {
+        this.setRunning(false);
+        this.progress.classList.add('hidden');
+      }
     });
+  }
+
+  /** Marks a batch as running (the button is off until its result arrives) or not. */
+  setRunning(on) {
+    this.running = on;
+    this.run.disabled = on;
+    setText(this.run, on ? 'Running…' : 'Run batch');
   }
 
   session() {
@@ -178,6 +206,11 @@ export class BatchPanel {
   }
 
   start() {
+    if (this.running) {
+      // A second request would be refused as busy; its snapshot would mislabel the first's result.
+      this.notify('client', 'a batch is already running: wait for its result');
+      return;
+    }
     const n = Number(this.episodes.value);
     const hello = this.store.state.hello;
     const max = hello ? hello.limits.max_batch_episodes : Infinity;
@@ -192,7 +225,7 @@ export class BatchPanel {
         overrides: structuredClone(s.overrides),
         schema: s.episode ? s.episode.schema : null,
       };
-      setText(this.run, 'Running…');
+      this.setRunning(true);
       renderBatchProgress(this.progress, { done: 0, total: 2 * n });
     }
   }

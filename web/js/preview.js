@@ -76,12 +76,14 @@ export class PreviewController {
       this.answer = null;
       this.inFlight = null;
     });
-    store.on('error', () => {
-      // Errors name no request; one that comes while a preview is out is taken as its refusal.
-      if (this.inFlight) {
-        this.refused = this.inFlight.key;
-        this.inFlight = null;
-      }
+    store.on('error', (m) => {
+      // Errors name no request. One that refuses what a preview asks (a concept the model lacks,
+      // an opponent out of range) while a preview is out is taken as its refusal; any other
+      // (rate_limited, busy, a refused override answered before it) only frees the slot, and
+      // the preview's own answer, if it still comes, is shown as usual.
+      if (!this.inFlight) return;
+      if (m.code === 'unsupported' || m.code === 'out_of_range') this.refused = this.inFlight.key;
+      this.inFlight = null;
     });
   }
 
@@ -160,6 +162,9 @@ export class PreviewController {
   onAnswer(m) {
     const asked = this.inFlight;
     this.inFlight = null;
+    // An answer shows the group can be previewed after all (an error taken for its refusal was
+    // another request's).
+    if (this.refused === keyOf(m.defender, m.concept, m.opponent)) this.refused = null;
     const w = this.want;
     const s = this.store.state;
     if (w && s.episode && m.episode === s.episode.episode && keyOf(m.defender, m.concept, m.opponent) === w.key) {

@@ -372,6 +372,7 @@ const SERVER_CHECKS = {
     checkProportion(m.intervened, 'batch_result.intervened');
     checkProportion(m.predicted, 'batch_result.predicted');
     need(m, 'fisher_p', isFiniteNumber, 'a number');
+    need(m, 'mcnemar_p', isFiniteNumber, 'a number');
   },
   preview(m) {
     need(m, 'episode', isUint, 'an integer');

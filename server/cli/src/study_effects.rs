@@ -4,13 +4,15 @@
 //! Figure 4, with the study's hard models, every defender forced at every step through the one
 //! intervention path (`ConceptSchema::encode` into the model's node overrides):
 //! - `fig4-strategy.svg` / `.png`: hard 3v3 with Strategy forced to left, right or random, and
-//!   unforced: the defenders' mean x position at each step, over the alive defenders of 100
-//!   episodes (band: 95% interval of the mean);
+//!   unforced: the defenders' mean x position at each step of 100 episodes (each episode's mean
+//!   over its alive defenders, then the mean over episodes; band: its 95% interval), and in the
+//!   table each episode's mean over its whole length, with a 95% interval over episodes;
 //! - hard 2v2 with Range unforced, forced to 0 (out of range) or to 1 (in range) for every
 //!   opponent: the probability the policy gives the tag action, the mean over episodes of each
 //!   episode's mean over alive defender steps, with a 95% interval over episodes;
 //! - hard 2v2 with both defenders forced onto Target A (opponent 1) or B, against unforced: the
-//!   win rate with its 95% Wilson interval.
+//!   win rate with its 95% Wilson interval, and McNemar's exact test against unforced on the
+//!   same episodes (the arms share their seeds, so the comparison is paired).
 //!
 //! Budget curves (`budget.svg` / `.png`, `budget.md`): the corrective oracle may look at no more
 //! than k concept groups per defender and step, picked by the model's uncertainty (a discrete
@@ -23,7 +25,7 @@ use burn::tensor::Device;
 use intervene_policy::agent::{play_episodes, Budget, BudgetPick, NodeOverrides, Sampling};
 use intervene_policy::ConceptPolicy;
 use intervene_sim::rng::derive_seed;
-use intervene_sim::stats::{fisher_exact, Proportion};
+use intervene_sim::stats::{mcnemar_paired, Proportion};
 use intervene_sim::{
     Action, ConceptSchema, ConceptValue, Env, GameConfig, Named, Strategy, StrategyChoice,
 };
@@ -57,8 +59,13 @@ pub fn forced_nodes(
 struct Tally {
     wins: u64,
     episodes: u64,
-    /// Per step: sum of alive defenders' x, and their count.
-    x_by_step: Vec<(f64, u64)>,
+    /// Per episode, in seed order: whether the defenders won.
+    won: Vec<bool>,
+    /// Per step: over the episodes with an alive defender then, the sum and the sum of squares
+    /// of each episode's mean x of its alive defenders, and the number of such episodes.
+    x_by_step: Vec<(f64, f64, u64)>,
+    /// Per episode: the mean x of alive defenders over all its steps.
+    x_by_episode: Vec<f64>,
     /// Per episode: mean P(tag) over alive defender steps.
     tag_by_episode: Vec<f64>,
 }
@@ -79,9 +86,10 @@ fn play(
     let operator = forced_nodes(policy.schema(), nd, forced)?;
     let seeds: Vec<u64> = (0..episodes).map(|k| derive_seed(seed, k)).collect();
     let mut t = Tally::default();
-    // Per episode: steps so far, and the sum and count of alive defenders' P(tag).
+    // Per episode: steps so far, and the sums and counts of alive defenders' P(tag) and x.
     let mut step_of = vec![0usize; seeds.len()];
     let mut tag = vec![(0.0f64, 0u64); seeds.len()];
+    let mut x = vec![(0.0f64, 0u64); seeds.len()];
     let outcomes = play_episodes(
         policy,
         &env,
@@ -95,21 +103,35 @@ fn play(
             let i = step_of[k];
             step_of[k] += 1;
             if t.x_by_step.len() <= i {
-                t.x_by_step.resize(i + 1, (0.0, 0));
+                t.x_by_step.resize(i + 1, (0.0, 0.0, 0));
             }
+            let (mut sx, mut alive) = (0.0, 0u64);
             for d in 0..nd {
                 let body = &env.bodies()[d];
                 if body.alive {
-                    t.x_by_step[i].0 += body.pos[0] as f64;
-                    t.x_by_step[i].1 += 1;
+                    sx += body.pos[0] as f64;
+                    alive += 1;
                     tag[k].0 += step.probs[d * Action::COUNT + Action::Tag.index()] as f64;
                     tag[k].1 += 1;
                 }
             }
+            if alive > 0 {
+                let mean = sx / alive as f64;
+                let s = &mut t.x_by_step[i];
+                (s.0, s.1, s.2) = (s.0 + mean, s.1 + mean * mean, s.2 + 1);
+                x[k].0 += sx;
+                x[k].1 += alive;
+            }
         },
     );
     t.episodes = outcomes.len() as u64;
-    t.wins = outcomes.iter().filter(|o| o.defenders_win()).count() as u64;
+    t.won = outcomes.iter().map(|o| o.defenders_win()).collect();
+    t.wins = t.won.iter().filter(|&&w| w).count() as u64;
+    t.x_by_episode = x
+        .iter()
+        .filter(|(_, n)| *n > 0)
+        .map(|(s, n)| s / *n as f64)
+        .collect();
     t.tag_by_episode = tag
         .iter()
         .filter(|(_, n)| *n > 0)
@@ -153,7 +175,7 @@ pub fn figure4(
         let mut series = Vec::new();
         let _ = writeln!(
             md,
-            "## Strategy forced ({name}, {n} episodes per arm)\n\nThe defenders' mean x position (the fort is at x = 0; left is negative), over all steps and alive defenders, and the figure `fig4-strategy.svg` per step.\n\n| Strategy | mean defender x | 95% interval |\n|---|---|---|"
+            "## Strategy forced ({name}, {n} episodes per arm)\n\nThe defenders' mean x position (the fort is at x = 0; left is negative): each episode's mean over its steps and alive defenders, then the mean over episodes with its 95% interval; the figure `fig4-strategy.svg` shows it per step.\n\n| Strategy | mean defender x | 95% interval |\n|---|---|---|"
         );
         let mut arms: Vec<(String, Vec<(ConceptValue, Option<usize>)>)> =
             vec![("not forced".into(), Vec::new())];
@@ -165,35 +187,28 @@ pub fn figure4(
         }
         for (label, forced) in arms {
             let t = play(policy, &sim, &forced, n, seed, device)?;
-            let (sx, sn) = t
-                .x_by_step
-                .iter()
-                .fold((0.0, 0u64), |a, s| (a.0 + s.0, a.1 + s.1));
-            // Per-episode means would need each episode's x; the interval here is over steps'
-            // means, weighted alike.
-            let per_step: Vec<f64> = t
-                .x_by_step
-                .iter()
-                .filter(|s| s.1 > 0)
-                .map(|s| s.0 / s.1 as f64)
-                .collect();
-            let (_, half) = mean_ci(&per_step);
-            let _ = writeln!(
-                md,
-                "| {label} | {:+.3} | ±{half:.3} |",
-                sx / sn.max(1) as f64
-            );
-            let points: Vec<(f64, f64)> = t
+            let (mean, half) = mean_ci(&t.x_by_episode);
+            let _ = writeln!(md, "| {label} | {mean:+.3} | ±{half:.3} |");
+            // Per step: the mean over the episodes still running, and its 95% interval.
+            let per_step: Vec<(f64, f64, f64)> = t
                 .x_by_step
                 .iter()
                 .enumerate()
-                .filter(|(_, s)| s.1 > 0)
-                .map(|(i, s)| (i as f64, s.0 / s.1 as f64))
+                .filter(|(_, s)| s.2 > 0)
+                .map(|(i, &(sum, sq, k))| {
+                    let k = k as f64;
+                    let m = sum / k;
+                    let var = ((sq - k * m * m) / (k - 1.0).max(1.0)).max(0.0);
+                    (i as f64, m, 1.96 * (var / k).sqrt())
+                })
                 .collect();
             series.push(Series {
                 name: label,
-                points,
-                band: Vec::new(),
+                points: per_step.iter().map(|&(i, m, _)| (i, m)).collect(),
+                band: per_step
+                    .iter()
+                    .map(|&(i, m, h)| (i, m - h, m + h))
+                    .collect(),
             });
         }
         let chart = Chart {
@@ -252,7 +267,7 @@ pub fn figure4(
         ));
         let _ = writeln!(
             md,
-            "\n## Target forced ({name}, {episodes} episodes per arm)\n\nBoth defenders forced onto the same opponent.\n\n| Target (both defenders) | win rate | 95% interval | Fisher p vs not forced |\n|---|---|---|---|"
+            "\n## Target forced ({name}, {episodes} episodes per arm)\n\nBoth defenders forced onto the same opponent.\n\n| Target (both defenders) | win rate | 95% interval | McNemar p vs not forced (same episodes) |\n|---|---|---|---|"
         );
         let mut plain = None;
         let mut shared = Vec::new();
@@ -269,10 +284,12 @@ pub fn figure4(
                 .unwrap_or_default();
             let t = play(policy, &sim, &forced, episodes, seed, device)?;
             let w = Proportion::wilson(t.wins, t.episodes);
-            let (pw, pn) = *plain.get_or_insert((t.wins, t.episodes));
-            let p = fisher_exact(t.wins, t.episodes - t.wins, pw, pn - pw);
+            let unforced = plain.get_or_insert_with(|| t.won.clone());
+            let p = mcnemar_paired(&t.won, unforced);
+            let plain_rate =
+                unforced.iter().filter(|&&x| x).count() as f64 / unforced.len().max(1) as f64;
             if target.is_some() {
-                shared.push((w.rate, p, pw as f64 / pn.max(1) as f64));
+                shared.push((w.rate, p, plain_rate));
             }
             let _ = writeln!(
                 md,

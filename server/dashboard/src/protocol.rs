@@ -461,8 +461,11 @@ pub struct BatchResult {
     pub intervened: Proportion,
     /// Defender win rate without it.
     pub predicted: Proportion,
-    /// Fisher's exact test, two-sided.
+    /// Fisher's exact test of the two win rates, two-sided (as if the arms were independent).
     pub fisher_p: f64,
+    /// McNemar's exact test, two-sided, on the paired episodes (both arms play the same episode
+    /// seeds): the test to read, since it uses the pairing.
+    pub mcnemar_p: f64,
 }
 
 /// Parses an override's value for `concept`; the error is ready to send.

@@ -17,7 +17,7 @@ use intervene_policy::agent::{AgentStep, PolicyAgent, Sampling};
 use intervene_policy::loss::ConceptErrors;
 use intervene_sim::config::MAX_SEVERITY;
 use intervene_sim::rng::{derive_seed, Rng};
-use intervene_sim::stats::{fisher_exact, Proportion};
+use intervene_sim::stats::{fisher_exact, mcnemar_paired, Proportion};
 use intervene_sim::Named;
 use intervene_sim::{Action, ConceptValue, Env, GameConfig, OracleMode, StrategyChoice};
 use std::sync::Arc;
@@ -803,7 +803,7 @@ impl BatchJob {
         let operator = self.overrides.operator_nodes(schema.len(), teams.defenders);
         let oracle = self.overrides.oracle();
         let arms = [(Some(&operator), oracle.as_ref()), (None, None)];
-        let mut wins = [0u64; 2];
+        let mut won = [Vec::new(), Vec::new()];
         let total = 2 * self.episodes;
         let mut done = 0;
         for (arm, (operator, oracle)) in arms.into_iter().enumerate() {
@@ -819,12 +819,15 @@ impl BatchJob {
                     |_| operator.cloned(),
                     |_, _| {},
                 );
-                wins[arm] += outcome.defenders_win() as u64;
+                won[arm].push(outcome.defenders_win());
                 done += 1;
                 progress(done, total);
             }
         }
         let n = self.episodes;
+        let wins = won
+            .each_ref()
+            .map(|w| w.iter().filter(|&&x| x).count() as u64);
         Some(BatchResult {
             episode: self.episode,
             model: self.model.name.clone(),
@@ -834,6 +837,7 @@ impl BatchJob {
             intervened: Proportion::wilson(wins[0], n),
             predicted: Proportion::wilson(wins[1], n),
             fisher_p: fisher_exact(wins[0], n - wins[0], wins[1], n - wins[1]),
+            mcnemar_p: mcnemar_paired(&won[0], &won[1]),
         })
     }
 }

@@ -672,8 +672,10 @@ async fn a_batch_compares_the_intervention_with_the_plain_policy() {
     assert_eq!(r["intervened"]["trials"], 6);
     assert_eq!(r["predicted"]["trials"], 6);
     assert!(r["intervention"].as_str().unwrap().contains("oracle"));
-    let p = r["fisher_p"].as_f64().unwrap();
-    assert!((0.0..=1.0).contains(&p));
+    for test in ["fisher_p", "mcnemar_p"] {
+        let p = r[test].as_f64().unwrap();
+        assert!((0.0..=1.0).contains(&p), "{test} = {p}");
+    }
     s.shutdown().await;
 }
 
