@@ -98,7 +98,8 @@ export class Store {
     const s = this.state;
     if (!s.episode || f.episode !== s.episode.episode) return; // a frame of an earlier episode
     const pane = f.pane;
-    if (pane === 'twin' && !s.forked) this.setForked(true);
+    // A twin's frame outside a fork (one that left before an unfork) is out of date.
+    if (pane === 'twin' && !s.forked) return;
     if (f.live) {
       const hist = s.history[pane];
       // A live frame at or before recorded ones starts the record again from there.

@@ -576,7 +576,15 @@ impl Session {
                 if self.twin.take().is_none() {
                     return Reply::one(error(ErrorCode::Unsupported, "not forked"));
                 }
-                Reply::one(ServerMessage::Unforked {})
+                // The main pane's frame after it (it no longer carries `twin`), which also
+                // replaces any frame of the twin still on its way.
+                Reply {
+                    messages: vec![
+                        ServerMessage::Unforked {},
+                        ServerMessage::Frame(Box::new(self.frame(Pane::Main, true))),
+                    ],
+                    batch: None,
+                }
             }
             ClientMessage::Seek { step } => match self.history.get(step as usize) {
                 Some(f) => {

@@ -281,7 +281,20 @@ impl Live {
             return Flow::Stop;
         };
         self.speed = speed;
-        reply.messages.iter().for_each(|m| self.send(m));
+        // A reply's frames are newer than any frame still waiting in the slot (a tick's, from
+        // before a fork, an unfork, a seek or a new episode): they replace them there, so that
+        // no older frame reaches the client after the reply; the rest goes through the queue,
+        // which the writer empties first.
+        let (frames, others): (Vec<_>, Vec<_>) = reply
+            .messages
+            .iter()
+            .partition(|m| matches!(m, ServerMessage::Frame(_)));
+        others.into_iter().for_each(|m| self.send(m));
+        if !frames.is_empty() {
+            let _ = self
+                .frames
+                .send(Arc::new(frames.into_iter().map(encode).collect()));
+        }
         if let Some(job) = reply.batch {
             self.start_batch(job);
         }
@@ -301,10 +314,12 @@ impl Live {
                     let _ = tx.try_send(text(&ServerMessage::BatchProgress { done, total }));
                 }
             };
-            if let Some(r) = job.run(&device, &mut progress, &|| cancel.load(Ordering::SeqCst)) {
+            let result = job.run(&device, &mut progress, &|| cancel.load(Ordering::SeqCst));
+            // Free before the result goes out, so that a request made on seeing it is not busy.
+            running.store(false, Ordering::SeqCst);
+            if let Some(r) = result {
                 let _ = tx.blocking_send(text(&ServerMessage::BatchResult(r)));
             }
-            running.store(false, Ordering::SeqCst);
         });
     }
 

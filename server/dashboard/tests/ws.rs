@@ -534,6 +534,42 @@ async fn a_fork_with_an_override_held_gives_a_twin_free_of_it_from_the_fork_on()
 }
 
 #[tokio::test]
+async fn after_unforked_comes_the_main_frame_and_no_twin_frame() {
+    let s = server().await;
+    let (mut c, hello, _) = open(&s).await;
+    for round in 0..5 {
+        episode_on(&mut c, &hello, "hard", 40 + round).await;
+        c.send(&json!({"type": "fork"})).await.unwrap();
+        c.recv_type("forked", T).await.unwrap();
+        c.send(&json!({"type": "control", "action": "play", "speed": 30}))
+            .await
+            .unwrap();
+        twin_frame(&mut c).await;
+        c.send(&json!({"type": "unfork"})).await.unwrap();
+        c.recv_type("unforked", T).await.unwrap();
+        let next = c.recv(T).await.unwrap();
+        assert_eq!(next["type"], "frame", "{next}");
+        assert_eq!(next["pane"], "main");
+        assert!(
+            next["twin"].is_null(),
+            "the main frame after unforked has no twin"
+        );
+        // Playing on: only main frames from here.
+        let until = std::time::Instant::now() + Duration::from_millis(300);
+        while std::time::Instant::now() < until {
+            let Ok(m) = c.recv(Duration::from_millis(100)).await else {
+                continue;
+            };
+            assert!(m["pane"] != "twin", "a twin frame after unforked: {m}");
+        }
+        c.send(&json!({"type": "control", "action": "pause"}))
+            .await
+            .unwrap();
+    }
+    s.shutdown().await;
+}
+
+#[tokio::test]
 async fn every_malformed_message_gets_an_error_and_the_session_survives() {
     let s = server().await;
     let (mut c, hello, _) = open(&s).await;
