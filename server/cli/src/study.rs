@@ -506,22 +506,34 @@ fn write_summary(
 
 /// Where [`README_BEGIN`] and [`README_END`] lie in `text` (read from `path`).
 fn marked_section(text: &str, path: &Path) -> Result<(usize, usize)> {
-    let (Some(begin), Some(end)) = (text.find(README_BEGIN), text.find(README_END)) else {
+    // The markers count only as lines of their own (a sentence may quote them).
+    let line_at = |marker: &str, from: usize| -> Option<usize> {
+        let mut offset = 0;
+        for line in text.split_inclusive('\n') {
+            if offset >= from && line.trim() == marker {
+                return Some(offset);
+            }
+            offset += line.len();
+        }
+        None
+    };
+    let Some(begin) = line_at(README_BEGIN, 0) else {
         bail!(
             "{} has no study section: put the lines {README_BEGIN} and {README_END} where the results go",
             path.display()
         );
     };
-    if end < begin {
+    let Some(end) = line_at(README_END, begin) else {
         bail!(
-            "{}: {README_END} comes before {README_BEGIN}",
+            "{}: no line {README_END} after the line {README_BEGIN}",
             path.display()
         );
-    }
+    };
     Ok((begin, end))
 }
 
-/// Replaces what lies between [`README_BEGIN`] and [`README_END`] in `path` with `text`.
+/// Replaces the lines between the [`README_BEGIN`] and [`README_END`] lines of `path` with
+/// `text`.
 fn replace_marked_section(path: &Path, text: &str) -> Result<()> {
     let old =
         std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
@@ -1269,6 +1281,18 @@ fn write_intervention_ablation(req: &StudyRequest, rows: &[Row], runs: &[Run]) -
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_study_section_is_found_by_its_marker_lines_only() {
+        let p = Path::new("README.md");
+        let text = format!("quoted: `{README_BEGIN}` and `{README_END}`\n\n{README_BEGIN}\nold\n{README_END}\nafter\n");
+        let (begin, end) = marked_section(&text, p).unwrap();
+        assert_eq!(&text[begin..end], format!("{README_BEGIN}\nold\n"));
+        let err = marked_section("no markers\n", p).unwrap_err().to_string();
+        assert!(err.contains("has no study section"), "{err}");
+        let err = marked_section(&format!("{README_END}\n{README_BEGIN}\n"), p).unwrap_err();
+        assert!(err.to_string().contains("after the line"), "{err}");
+    }
 
     #[test]
     fn the_gain_test_tells_a_real_difference_from_noise() {
