@@ -625,17 +625,20 @@ fn study_writes_table1_and_figure3_from_runs_over_seeds() {
         "# Title\n\nbefore\n<!-- intervene study: begin -->\nold results\n<!-- intervene study: end -->\nafter\n",
     )
     .unwrap();
-    let o = intervene(&[
-        "study",
-        "--runs",
-        root.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-        "-n",
-        "6",
-        "--readme",
-        readme.to_str().unwrap(),
-    ]);
+    let study = |episodes: &str| {
+        intervene(&[
+            "study",
+            "--runs",
+            root.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "-n",
+            episodes,
+            "--readme",
+            readme.to_str().unwrap(),
+        ])
+    };
+    let o = study("6");
     assert!(o.status.success(), "{}", stderr(&o));
     // Every table and plot is written.
     for file in [
@@ -692,17 +695,7 @@ fn study_writes_table1_and_figure3_from_runs_over_seeds() {
     assert!(rewritten.ends_with("<!-- intervene study: end -->\nafter\n"));
     assert!(rewritten.contains(summary.trim_end()) && !rewritten.contains("old results"));
     std::fs::write(&readme, "no markers\n").unwrap();
-    let o = intervene(&[
-        "study",
-        "--runs",
-        root.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-        "-n",
-        "2",
-        "--readme",
-        readme.to_str().unwrap(),
-    ]);
+    let o = study("2");
     assert!(!o.status.success());
     assert!(
         stderr(&o).contains("has no study section"),

@@ -74,6 +74,21 @@ pub struct StudyRequest {
 /// The models of Table 1, in table order.
 const VARIANTS: [&str; 3] = ["hard", "soft", "base"];
 
+/// Where a model goes in the tables: Table 1's order, then anything else.
+fn variant_order(variant: &str) -> usize {
+    VARIANTS
+        .iter()
+        .position(|v| *v == variant)
+        .unwrap_or(VARIANTS.len())
+}
+
+/// Where a team size goes in the tables: by the number of agents (an unknown one first).
+fn teams_order(teams: &str) -> usize {
+    teams
+        .parse::<intervene_sim::Teams>()
+        .map_or(0, |t| t.total())
+}
+
 /// The concept ablations of Table 3: run name, label, concepts.
 const CONCEPT_ABLATIONS: [(&str, &str); 3] = [
     ("abl-rst", "R, S, T"),
@@ -409,20 +424,17 @@ fn write_summary(
     claims: &str,
 ) -> Result<String> {
     // Runs per setup and model, in table order.
-    let mut per_model: Vec<((usize, String, usize, String), usize)> = Vec::new();
+    let mut per_model: BTreeMap<(usize, &str, usize, &str), usize> = BTreeMap::new();
     for r in runs {
-        let total = r
-            .teams
-            .parse::<intervene_sim::Teams>()
-            .map_or(0, |t| t.total());
-        let order = VARIANTS.iter().position(|v| *v == r.variant).unwrap_or(9);
-        let key = (total, r.teams.clone(), order, r.variant.clone());
-        match per_model.iter_mut().find(|(k, _)| *k == key) {
-            Some((_, n)) => *n += 1,
-            None => per_model.push((key, 1)),
-        }
+        *per_model
+            .entry((
+                teams_order(&r.teams),
+                &r.teams,
+                variant_order(&r.variant),
+                &r.variant,
+            ))
+            .or_default() += 1;
     }
-    per_model.sort();
     let listed: Vec<String> = per_model
         .iter()
         .map(|((_, t, _, v), n)| format!("{t} {v} x{n}"))
@@ -455,11 +467,9 @@ fn write_summary(
         .iter()
         .map(|r| {
             (
-                r.teams
-                    .parse::<intervene_sim::Teams>()
-                    .map_or(0, |t| t.total()),
+                teams_order(&r.teams),
                 r.teams.as_str(),
-                VARIANTS.iter().position(|v| *v == r.variant).unwrap_or(9),
+                variant_order(&r.variant),
                 r.variant.as_str(),
             )
         })
@@ -556,12 +566,7 @@ fn write_table1(req: &StudyRequest, rows: &[Row], tests: &[Comparison]) -> Resul
         req.episodes, req.seed
     );
     let mut teams: Vec<&str> = rows.iter().map(|r| r.teams.as_str()).collect();
-    teams.sort_by_key(|t| {
-        (
-            t.parse::<intervene_sim::Teams>().map_or(0, |t| t.total()),
-            *t,
-        )
-    });
+    teams.sort_by_key(|t| (teams_order(t), *t));
     teams.dedup();
     for t in teams {
         for profile in ["sim", "real"] {
@@ -575,7 +580,7 @@ fn write_table1(req: &StudyRequest, rows: &[Row], tests: &[Comparison]) -> Resul
                 .iter()
                 .filter(|r| r.teams == t && r.profile == profile)
                 .collect();
-            ordered.sort_by_key(|r| VARIANTS.iter().position(|v| *v == r.variant).unwrap_or(9));
+            ordered.sort_by_key(|r| variant_order(&r.variant));
             for r in ordered {
                 // One seed has no spread: its std is "-", not 0.
                 let std = |s: f64| {
@@ -914,12 +919,7 @@ fn write_claims(
             .map(|c| c.holm_p_value)
     };
     let mut teams: Vec<&str> = rows.iter().map(|r| r.teams.as_str()).collect();
-    teams.sort_by_key(|t| {
-        (
-            t.parse::<intervene_sim::Teams>().map_or(0, |t| t.total()),
-            *t,
-        )
-    });
+    teams.sort_by_key(|t| (teams_order(t), *t));
     teams.dedup();
     let mut md = format!(
         "# The paper's claims against these runs\n\nFrom `table1.md` ({} episodes per seed and arm). A comparison is *reproduced* when it goes the paper's way with a Holm-adjusted p below 0.05 (Fisher's exact test, seeds pooled), *not significant* when it goes that way without, and *not reproduced* when it goes the other way. \"Intervention helps more\" compares the oracle's per-episode gain (intervened minus plain win, on the same episodes, seeds pooled) between two setups with a two-sided z-test (uncorrected).\n\n| claim | setup | figures | verdict |\n|---|---|---|---|\n",
@@ -1050,17 +1050,11 @@ fn episode_gains(row: &Row) -> Vec<f64> {
 /// standard error; the normal approximation, fine for hundreds of episodes or more). 1 when
 /// there is no spread to test.
 fn gain_difference_p(a: &[f64], b: &[f64]) -> f64 {
-    let moments = |x: &[f64]| {
-        let n = x.len() as f64;
-        let mean = x.iter().sum::<f64>() / n;
-        let var = x.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0);
-        (mean, var, n)
-    };
     if a.len() < 2 || b.len() < 2 {
         return 1.0;
     }
-    let ((ma, va, na), (mb, vb, nb)) = (moments(a), moments(b));
-    let se = (va / na + vb / nb).sqrt();
+    let ((ma, sa), (mb, sb)) = (mean_std(a), mean_std(b));
+    let se = (sa * sa / a.len() as f64 + sb * sb / b.len() as f64).sqrt();
     if se == 0.0 {
         return if ma == mb { 1.0 } else { 0.0 };
     }
@@ -1113,7 +1107,7 @@ fn write_figure3(req: &StudyRequest, runs: &[Run]) -> Result<()> {
     for (teams, variants) in by_teams {
         let mut series = Vec::new();
         let mut ordered: Vec<(&str, Vec<&Run>)> = variants.into_iter().collect();
-        ordered.sort_by_key(|(v, _)| VARIANTS.iter().position(|x| x == v).unwrap_or(9));
+        ordered.sort_by_key(|(v, _)| variant_order(v));
         for (variant, seeds) in ordered {
             // Each seed's evaluations as (env steps, win rate), by evaluation index.
             let mut curves: Vec<Vec<(f64, f64)>> = Vec::new();

@@ -57,8 +57,6 @@ pub fn forced_nodes(
 /// What one arm of an effect measured.
 #[derive(Default)]
 struct Tally {
-    wins: u64,
-    episodes: u64,
     /// Per episode, in seed order: whether the defenders won.
     won: Vec<bool>,
     /// Per step: over the episodes with an alive defender then, the sum and the sum of squares
@@ -68,6 +66,14 @@ struct Tally {
     x_by_episode: Vec<f64>,
     /// Per episode: mean P(tag) over alive defender steps.
     tag_by_episode: Vec<f64>,
+}
+
+impl Tally {
+    /// The defenders' win rate, with its 95% Wilson interval.
+    fn win_rate(&self) -> Proportion {
+        let wins = self.won.iter().filter(|&&w| w).count() as u64;
+        Proportion::wilson(wins, self.won.len() as u64)
+    }
 }
 
 /// Plays `episodes` episodes of `policy` on `game` with `forced` on every defender.
@@ -124,9 +130,7 @@ fn play(
             }
         },
     );
-    t.episodes = outcomes.len() as u64;
     t.won = outcomes.iter().map(|o| o.defenders_win()).collect();
-    t.wins = t.won.iter().filter(|&&w| w).count() as u64;
     t.x_by_episode = x
         .iter()
         .filter(|(_, n)| *n > 0)
@@ -242,7 +246,7 @@ pub fn figure4(
                 .unwrap_or_default();
             let t = play(policy, &sim, &forced, episodes, seed, device)?;
             let (m, half) = mean_ci(&t.tag_by_episode);
-            let w = Proportion::wilson(t.wins, t.episodes);
+            let w = t.win_rate();
             tag.push((m, half));
             let _ = writeln!(
                 md,
@@ -283,13 +287,11 @@ pub fn figure4(
                 .map(|j| vec![(ConceptValue::Target(j), None)])
                 .unwrap_or_default();
             let t = play(policy, &sim, &forced, episodes, seed, device)?;
-            let w = Proportion::wilson(t.wins, t.episodes);
-            let unforced = plain.get_or_insert_with(|| t.won.clone());
-            let p = mcnemar_paired(&t.won, unforced);
-            let plain_rate =
-                unforced.iter().filter(|&&x| x).count() as f64 / unforced.len().max(1) as f64;
+            let w = t.win_rate();
+            let unforced = plain.get_or_insert_with(|| (t.won.clone(), w.rate));
+            let p = mcnemar_paired(&t.won, &unforced.0);
             if target.is_some() {
-                shared.push((w.rate, p, plain_rate));
+                shared.push((w.rate, p, unforced.1));
             }
             let _ = writeln!(
                 md,

@@ -61,6 +61,11 @@ async fn step(c: &mut Client) -> Value {
     c.send(&json!({"type": "control", "action": "step"}))
         .await
         .unwrap();
+    main_frame(c).await
+}
+
+/// The next frame of the main pane.
+async fn main_frame(c: &mut Client) -> Value {
     c.recv_until(T, |m| m["type"] == "frame" && m["pane"] == "main")
         .await
         .unwrap()
@@ -506,10 +511,7 @@ async fn a_fork_with_an_override_held_gives_a_twin_free_of_it_from_the_fork_on()
     assert_eq!(nodes(&before, 0, "applied", &g), [0.0, 0.0, 1.0]);
     c.send(&json!({"type": "fork"})).await.unwrap();
     c.recv_type("forked", T).await.unwrap();
-    let main = c
-        .recv_until(T, |m| m["type"] == "frame" && m["pane"] == "main")
-        .await
-        .unwrap();
+    let main = main_frame(&mut c).await;
     let twin = twin_frame(&mut c).await;
     assert_eq!(main["agents"], twin["agents"], "the same state at the fork");
     // The twin's step at the fork is the plain policy's: nothing forced, the distribution the

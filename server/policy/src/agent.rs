@@ -290,10 +290,7 @@ impl PolicyAgent {
         let out = self
             .policy
             .heads(encoded.repeat_row(row, k), intervention.as_ref());
-        let probs: Vec<f32> = softmax(out.logits, 1)
-            .into_data()
-            .try_to_vec()
-            .expect("f32 probabilities");
+        let probs: Vec<f32> = probabilities(out.logits);
         Some(
             probs
                 .chunks_exact(Action::COUNT)
@@ -320,10 +317,7 @@ impl PolicyAgent {
         let rows = self.n_defenders;
         let j = self.policy.schema().len();
         let out = self.policy.heads(encoded.clone(), None);
-        let probs: Vec<f32> = softmax(out.logits, 1)
-            .into_data()
-            .try_to_vec()
-            .expect("f32 probabilities");
+        let probs: Vec<f32> = probabilities(out.logits);
         let values: Vec<f32> = out.value.into_data().try_to_vec().expect("f32 values");
         self.last = Some((encoded, NodeOverrides::none(rows, j)));
         let actions = probs
@@ -460,10 +454,7 @@ impl PolicyAgent {
                 ),
             });
         let probs_plain: Vec<f32> = match &intervention {
-            Some(_) => softmax(self.policy.heads(encoded.clone(), None).logits, 1)
-                .into_data()
-                .try_to_vec()
-                .expect("f32 probabilities"),
+            Some(_) => probabilities(self.policy.heads(encoded.clone(), None).logits),
             None => Vec::new(),
         };
         self.last = Some((
@@ -474,10 +465,7 @@ impl PolicyAgent {
         ));
         let out = self.policy.heads(encoded, intervention.as_ref());
         self.state = out.state;
-        let probs: Vec<f32> = softmax(out.logits, 1)
-            .into_data()
-            .try_to_vec()
-            .expect("f32 probabilities");
+        let probs: Vec<f32> = probabilities(out.logits);
         let values: Vec<f32> = out.value.into_data().try_to_vec().expect("f32 values");
         let read = |t: Option<Tensor<2>>| {
             t.map_or_else(Vec::new, |t| {
@@ -637,6 +625,14 @@ impl PolicyAgent {
             }
         }
     }
+}
+
+/// Action probabilities from a forward pass's logits, `[rows * 6]`.
+fn probabilities(logits: Tensor<2>) -> Vec<f32> {
+    softmax(logits, 1)
+        .into_data()
+        .try_to_vec()
+        .expect("f32 probabilities")
 }
 
 /// Draws an index from probabilities `p` (or takes the largest).
