@@ -677,6 +677,8 @@ Win rate, mean (std) over seeds, {} episodes per seed; Fisher's exact test of ea
         .iter()
         .map(|r| (r.teams.as_str(), r.profile.as_str()))
         .collect();
+    // One section per setup whatever order the rows come in (team size, then `sim` before `real`).
+    keys.sort_by_key(|&(t, p)| (teams_order(t), t, p != "sim"));
     keys.dedup();
     if keys.is_empty() {
         md.push_str("\nNo concept-ablation runs yet (folders `<teams>/abl-rst/seed-<k>`, `abl-rtpo`, `abl-po`).\n");
@@ -815,6 +817,7 @@ pub fn ship_best(runs_root: &Path, dir: &Path) -> Result<Vec<String>> {
         .filter(|r| VARIANTS.contains(&r.variant.as_str()))
         .map(|r| (r.teams.clone(), r.variant.clone()))
         .collect();
+    keys.sort();
     keys.dedup();
     let mut shipped = Vec::new();
     for (teams, variant) in keys {
