@@ -672,8 +672,19 @@ fn study_writes_table1_and_figure3_from_runs_over_seeds() {
             "table3-concepts.md lacks {want}:\n{concepts}"
         );
     }
+    // A one-seed model has no spread: "-", not 0.
+    let line_of = |text: &str, start: &str| {
+        text.lines()
+            .find(|l| l.starts_with(start))
+            .unwrap_or_else(|| panic!("no line {start}:\n{text}"))
+            .to_string()
+    };
+    let one_seed = line_of(&concepts, "| 2v2 | `sim` | abl-rst | R, S, T | 1 |");
+    assert!(one_seed.contains("(-)"), "{one_seed}");
     let frame = std::fs::read_to_string(out.join("frame.md")).unwrap();
     assert!(frame.contains("| 2v2 | `sim` | hard |") && frame.contains("| 2v2 | `real` | base |"));
+    let world = line_of(&frame, "| 2v2 | `sim` | hard |");
+    assert!(world.contains("(-), 1 seeds"), "{world}");
     let fig4 = std::fs::read_to_string(out.join("fig4.md")).unwrap();
     assert!(
         fig4.contains("Range") && fig4.contains("Target") && fig4.contains("Strategy"),
@@ -728,6 +739,8 @@ fn study_writes_table1_and_figure3_from_runs_over_seeds() {
     }));
     let fig = std::fs::read_to_string(out.join("fig3.md")).unwrap();
     assert!(fig.contains("| 2v2 | hard | 2 |") && fig.contains("| 2v2 | base | 1 |"));
+    let one_seed = line_of(&fig, "| 2v2 | base | 1 |");
+    assert!(one_seed.contains("(-)"), "{one_seed}");
     let svg = std::fs::read_to_string(out.join("fig3-2v2.svg")).unwrap();
     assert!(svg.contains("environment steps") && svg.contains("hard (2 seeds)"));
     let png = std::fs::read(out.join("fig3-2v2.png")).unwrap();
@@ -744,6 +757,11 @@ fn study_writes_table1_and_figure3_from_runs_over_seeds() {
     let ablation = std::fs::read_to_string(out.join("table3-interventions.md")).unwrap();
     assert!(ablation.contains("| 2v2 | `sim` | 2 |") && ablation.contains("| 2v2 | `real` | 2 |"));
     assert!(ablation.contains("R, T, P, O"), "{ablation}");
+    let one_seed = line_of(&ablation, "| 3v3 | `sim` | 1 |");
+    assert!(
+        one_seed.contains("(-)") && !one_seed.contains("(0.000)"),
+        "{one_seed}"
+    );
 
     let empty = scratch("study-empty");
     std::fs::create_dir_all(&empty).unwrap();

@@ -243,6 +243,20 @@ fn mean_std(xs: &[f64]) -> (f64, f64) {
     (mean, var.sqrt())
 }
 
+/// A spread over `n` seeds as a table cell: "-" for one seed, which has none (not 0).
+fn spread(std: f64, n: usize, cell: impl Fn(f64) -> String) -> String {
+    if n > 1 {
+        cell(std)
+    } else {
+        "-".into()
+    }
+}
+
+/// [`spread`] of a win rate, to three decimals.
+fn rate_spread(std: f64, n: usize) -> String {
+    spread(std, n, |s| format!("{s:.3}"))
+}
+
 fn fisher_of(a: &[bool], b: &[bool]) -> f64 {
     let wins = |v: &[bool]| v.iter().filter(|&&w| w).count() as u64;
     let (wa, wb) = (wins(a), wins(b));
@@ -582,14 +596,7 @@ fn write_table1(req: &StudyRequest, rows: &[Row], tests: &[Comparison]) -> Resul
                 .collect();
             ordered.sort_by_key(|r| variant_order(&r.variant));
             for r in ordered {
-                // One seed has no spread: its std is "-", not 0.
-                let std = |s: f64| {
-                    if r.seeds.len() > 1 {
-                        format!("{s:.3}")
-                    } else {
-                        "-".into()
-                    }
-                };
+                let std = |s: f64| rate_spread(s, r.seeds.len());
                 let iv = match (r.intervened_mean, r.intervened_std) {
                     (Some(m), Some(s)) => format!("{m:.3} ({})", std(s)),
                     _ => "-".into(),
@@ -690,10 +697,10 @@ Win rate, mean (std) over seeds, {} episodes per seed; Fisher's exact test of ea
         if let Some(h) = hard {
             let _ = writeln!(
                 md,
-                "| {teams} | `{profile}` | hard | all five | {} | {:.3} ({:.3}) | - |",
+                "| {teams} | `{profile}` | hard | all five | {} | {:.3} ({}) | - |",
                 h.seeds.len(),
                 h.win_rate_mean,
-                h.win_rate_std
+                rate_spread(h.win_rate_std, h.seeds.len())
             );
         }
         let mut found = Vec::new();
@@ -707,10 +714,10 @@ Win rate, mean (std) over seeds, {} episodes per seed; Fisher's exact test of ea
             let p = hard.map(|h| fisher_of(&pooled_wins(a), &pooled_wins(h)));
             let _ = writeln!(
                 md,
-                "| {teams} | `{profile}` | {name} | {label} | {} | {:.3} ({:.3}) | {} |",
+                "| {teams} | `{profile}` | {name} | {label} | {} | {:.3} ({}) | {} |",
                 a.seeds.len(),
                 a.win_rate_mean,
-                a.win_rate_std,
+                rate_spread(a.win_rate_std, a.seeds.len()),
                 p.map_or("-".into(), |p| format!("{p:.4}"))
             );
             found.push((name, label, a.win_rate_mean, p));
@@ -767,14 +774,14 @@ Win rate, mean (std) over seeds, {} episodes per seed; Fisher's exact test, seed
         };
         let _ = writeln!(
             md,
-            "| {} | `{}` | {ego_name} | {:.3} ({:.3}), {} seeds | {:.3} ({:.3}), {} seeds | {:.4} |",
+            "| {} | `{}` | {ego_name} | {:.3} ({}), {} seeds | {:.3} ({}), {} seeds | {:.4} |",
             w.teams,
             w.profile,
             e.win_rate_mean,
-            e.win_rate_std,
+            rate_spread(e.win_rate_std, e.seeds.len()),
             e.seeds.len(),
             w.win_rate_mean,
-            w.win_rate_std,
+            rate_spread(w.win_rate_std, w.seeds.len()),
             w.seeds.len(),
             fisher_of(&pooled_wins(w), &pooled_wins(e))
         );
@@ -1168,16 +1175,21 @@ fn write_figure3(req: &StudyRequest, runs: &[Run]) -> Result<()> {
             let steps = |x: f64| format!("{:.0}k", x / 1e3);
             let _ = writeln!(
                 md,
-                "| {teams} | {variant} | {} | {} | {} [{} of {}] | {f_mean:.3} ({f_std:.3}) [{f_min:.2}, {f_max:.2}] |",
+                "| {teams} | {variant} | {} | {} | {} [{} of {}] | {f_mean:.3} ({}) [{f_min:.2}, {f_max:.2}] |",
                 curves.len(),
                 to_08.map_or("not reached".into(), steps),
                 if per_seed.is_empty() {
                     "-".into()
                 } else {
-                    format!("{} ({})", steps(ps_mean), steps(ps_std))
+                    format!(
+                        "{} ({})",
+                        steps(ps_mean),
+                        spread(ps_std, per_seed.len(), steps)
+                    )
                 },
                 per_seed.len(),
                 curves.len(),
+                rate_spread(f_std, finals.len()),
             );
             series.push(Series {
                 name: format!("{variant} ({} seeds)", curves.len()),
@@ -1260,7 +1272,7 @@ fn write_intervention_ablation(req: &StudyRequest, rows: &[Row], runs: &[Run]) -
                 .iter()
                 .map(|r| {
                     let (m, s) = mean_std(r);
-                    format!("{m:.3} ({s:.3})")
+                    format!("{m:.3} ({})", rate_spread(s, r.len()))
                 })
                 .collect();
             let _ = writeln!(
