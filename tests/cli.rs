@@ -684,7 +684,7 @@ fn study_writes_table1_and_figure3_from_runs_over_seeds() {
     let frame = std::fs::read_to_string(out.join("frame.md")).unwrap();
     assert!(frame.contains("| 2v2 | `sim` | hard |") && frame.contains("| 2v2 | `real` | base |"));
     let world = line_of(&frame, "| 2v2 | `sim` | hard |");
-    assert!(world.contains("(-), 1 seeds"), "{world}");
+    assert!(world.contains("(-), 1 seed |"), "{world}");
     let fig4 = std::fs::read_to_string(out.join("fig4.md")).unwrap();
     assert!(
         fig4.contains("Range") && fig4.contains("Target") && fig4.contains("Strategy"),

@@ -774,15 +774,17 @@ Win rate, mean (std) over seeds, {} episodes per seed; Fisher's exact test, seed
         };
         let _ = writeln!(
             md,
-            "| {} | `{}` | {ego_name} | {:.3} ({}), {} seeds | {:.3} ({}), {} seeds | {:.4} |",
+            "| {} | `{}` | {ego_name} | {:.3} ({}), {} {} | {:.3} ({}), {} {} | {:.4} |",
             w.teams,
             w.profile,
             e.win_rate_mean,
             rate_spread(e.win_rate_std, e.seeds.len()),
             e.seeds.len(),
+            plural(e.seeds.len(), "seed"),
             w.win_rate_mean,
             rate_spread(w.win_rate_std, w.seeds.len()),
             w.seeds.len(),
+            plural(w.seeds.len(), "seed"),
             fisher_of(&pooled_wins(w), &pooled_wins(e))
         );
         written += 1;
