@@ -817,8 +817,9 @@ fn best_run<'a>(runs: &'a [Run], teams: &str, variant: &str) -> Option<&'a Run> 
 }
 
 /// Copies the best seed (by selection score) of every Table 1 model that has a finished run into
-/// `dir/<variant>-<teams>/`: its checkpoint (`model.json`, `weights.bpk`) and a `provenance.json`
-/// naming the run, its seed and its score. Returns one line per model shipped.
+/// `dir/<variant>-<teams>/`: its checkpoint (`model.json`, `weights.bpk`), the run's config as
+/// `train.json`, the selecting evaluation as `selection-eval.json`, and a `provenance.json` naming
+/// the run, its seed and its score. Returns one line per model shipped.
 pub fn ship_best(runs_root: &Path, dir: &Path) -> Result<Vec<String>> {
     let runs = discover(runs_root)?.runs;
     let mut keys: Vec<(String, String)> = runs
@@ -840,6 +841,19 @@ pub fn ship_best(runs_root: &Path, dir: &Path) -> Result<Vec<String>> {
             std::fs::copy(from.join(file), to.join(file)).with_context(|| {
                 format!("copying {} to {}", from.join(file).display(), to.display())
             })?;
+        }
+        // The run's training config and the evaluation that selected the checkpoint go with it,
+        // under the names the shipped folders use; one the run lacks is removed, not left stale.
+        for (source, name) in [
+            (run.dir.join("config.json"), "train.json"),
+            (from.join("eval.json"), "selection-eval.json"),
+        ] {
+            if source.exists() {
+                std::fs::copy(&source, to.join(name))
+                    .with_context(|| format!("copying {} to {}", source.display(), to.display()))?;
+            } else if to.join(name).exists() {
+                std::fs::remove_file(to.join(name))?;
+            }
         }
         let seeds = runs
             .iter()
@@ -1362,10 +1376,16 @@ mod tests {
             std::fs::write(best.join("weights.bpk"), [k as u8]).unwrap();
         }
         let shipped = root.join("shipped");
+        std::fs::write(root.join("2v2/hard/seed-3/config.json"), "{\"seed\": 3}").unwrap();
+        std::fs::create_dir_all(shipped.join("hard-2v2")).unwrap();
+        std::fs::write(shipped.join("hard-2v2/train.json"), "stale").unwrap();
+        std::fs::write(shipped.join("hard-2v2/selection-eval.json"), "stale").unwrap();
         let lines = ship_best(&root, &shipped).unwrap();
         assert_eq!(lines.len(), 1, "{lines:?}");
-        let model = std::fs::read_to_string(shipped.join("hard-2v2/model.json")).unwrap();
-        assert_eq!(model, "{\"seed\": 3}");
+        let read = |f: &str| std::fs::read_to_string(shipped.join("hard-2v2").join(f)).unwrap();
+        assert_eq!(read("model.json"), "{\"seed\": 3}");
+        assert_eq!(read("train.json"), "{\"seed\": 3}");
+        assert!(read("selection-eval.json").contains("0.99"));
         let provenance: serde_json::Value = serde_json::from_str(
             &std::fs::read_to_string(shipped.join("hard-2v2/provenance.json")).unwrap(),
         )
