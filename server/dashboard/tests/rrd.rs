@@ -117,13 +117,14 @@ async fn rerun_save_writes_a_valid_recording_with_the_expected_entities() {
 }
 
 /// Plays up to `episodes` whole episodes of `model` on one session of a server saving to `path`
-/// (capped at `max_mb`), stopping once the server reports the cap reached; returns the steps
-/// played and the server's last `/api/stats`.
+/// (capped at `max_mb`), stopping once the server reports the cap reached or `min_steps` steps
+/// have been played; returns the steps played and the server's last `/api/stats`.
 async fn save_episodes(
     path: &Path,
     model: &str,
     max_mb: u64,
     episodes: u64,
+    min_steps: u64,
 ) -> (u64, serde_json::Value) {
     let mut cfg = ServerConfig::new();
     cfg.addr = "127.0.0.1:0".parse().unwrap();
@@ -153,7 +154,7 @@ async fn save_episodes(
         steps += last["step"].as_u64().unwrap() + 1;
         let (_, body) = client::http_get(s.addr, "/api/stats").await.unwrap();
         stats = serde_json::from_slice(&body).unwrap();
-        if stats["rerun_capped"] == true {
+        if stats["rerun_capped"] == true || steps >= min_steps {
             break;
         }
     }
@@ -168,17 +169,19 @@ async fn a_saved_5v5_episode_stays_small_and_a_capped_recording_stops_valid() {
     std::fs::create_dir_all(&dir).unwrap();
     // One multi-series entity per defender and concept group keeps a 5v5 step small.
     let path = dir.join("5v5.rrd");
-    let (steps, stats) = save_episodes(&path, "hard-5v5", 1024, 1).await;
+    // At least 100 steps, so that the recording's fixed part (its header and the first step's
+    // static entities) does not dominate the figure when an episode ends early.
+    let (steps, stats) = save_episodes(&path, "hard-5v5", 1024, 20, 100).await;
     let bytes = std::fs::metadata(&path).unwrap().len();
     let per_step = bytes / steps;
-    println!("a {steps}-step hard 5v5 episode: {bytes} bytes, {per_step} bytes per step");
+    println!("{steps} steps of hard 5v5 episodes: {bytes} bytes, {per_step} bytes per step");
     assert!(per_step <= 20_000, "{per_step} bytes per step");
     assert_eq!(stats["rerun_capped"], false);
     verify_and_list(&path);
     // A cap of 1 MB: logging stops near it, the server says so, and the file is still a valid
     // recording.
     let capped = dir.join("capped.rrd");
-    let (steps, stats) = save_episodes(&capped, "hard-5v5", 1, 40).await;
+    let (steps, stats) = save_episodes(&capped, "hard-5v5", 1, 40, u64::MAX).await;
     assert_eq!(
         stats["rerun_capped"], true,
         "the cap is reached after {steps} steps"
