@@ -742,7 +742,11 @@ fn study_writes_table1_and_figure3_from_runs_over_seeds() {
     let one_seed = line_of(&fig, "| 2v2 | base | 1 |");
     assert!(one_seed.contains("(-)"), "{one_seed}");
     let svg = std::fs::read_to_string(out.join("fig3-2v2.svg")).unwrap();
-    assert!(svg.contains("environment steps") && svg.contains("hard (2 seeds)"));
+    assert!(
+        svg.contains("environment steps")
+            && svg.contains("hard (2 seeds)")
+            && svg.contains("base (1 seed)")
+    );
     let png = std::fs::read(out.join("fig3-2v2.png")).unwrap();
     assert_eq!(&png[..4], b"\x89PNG");
     let claims = std::fs::read_to_string(out.join("claims.md")).unwrap();

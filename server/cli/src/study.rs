@@ -1208,7 +1208,11 @@ fn write_figure3(req: &StudyRequest, runs: &[Run]) -> Result<()> {
                 rate_spread(f_std, finals.len()),
             );
             series.push(Series {
-                name: format!("{variant} ({} seeds)", curves.len()),
+                name: format!(
+                    "{variant} ({} {})",
+                    curves.len(),
+                    plural(curves.len(), "seed")
+                ),
                 points,
                 band,
             });
