@@ -367,6 +367,7 @@ pub fn budget_curves(
             let miss = evaluate(policy, &calib, device)?.miss_rates;
             for pick in [BudgetPick::Uncertainty, BudgetPick::Random] {
                 let mut points = Vec::new();
+                let mut band = Vec::new();
                 let mut cells = Vec::new();
                 for k in 0..=groups {
                     let b = Budget {
@@ -376,6 +377,7 @@ pub fn budget_curves(
                     };
                     let r = evaluate(policy, &spec(Some(b), episodes, seed), device)?;
                     points.push((k as f64, r.win_rate.rate));
+                    band.push((k as f64, r.win_rate.low, r.win_rate.high));
                     cells.push(format!("{k}: {:.3}", r.win_rate.rate));
                 }
                 let pick_name = match pick {
@@ -390,14 +392,14 @@ pub fn budget_curves(
                 series.push(Series {
                     name: format!("{name}, {pick_name}"),
                     points,
-                    band: Vec::new(),
+                    band,
                 });
             }
         }
         charts.push(Chart {
             title: format!("`{profile}`: win rate against the oracle's budget"),
             x_label: "concept groups the oracle may correct per defender and step (k)".into(),
-            y_label: "defender win rate".into(),
+            y_label: "defender win rate (band: 95% interval over episodes)".into(),
             series,
             y_range: Some((0.0, 1.0)),
         });

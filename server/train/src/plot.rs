@@ -125,8 +125,8 @@ fn draw<DB: DrawingBackend>(
             .y_desc(&chart.y_label)
             .x_labels(6)
             .y_labels(6)
-            .x_label_formatter(&|v| short(*v))
-            .y_label_formatter(&|v| short(*v))
+            .x_label_formatter(&|v| tick(*v, x1 - x0))
+            .y_label_formatter(&|v| tick(*v, y1 - y0))
             .light_line_style(RGBColor(235, 235, 235))
             .bold_line_style(RGBColor(205, 205, 205))
             .label_style(("sans-serif", 12))
@@ -298,24 +298,59 @@ pub fn learning_curves(lines: &[MetricsLine]) -> Vec<Chart> {
 }
 
 /// Compact tick labels: 1.2M, 350k, 0.85.
-fn short(v: f64) -> String {
+/// A tick label on an axis spanning `span`: as many decimals as six ticks over that span need
+/// (so integer steps such as k = 0, 2, 4 print without any), thousands and millions as `k` and `M`.
+fn tick(v: f64, span: f64) -> String {
     let a = v.abs();
     if a >= 1e6 {
         format!("{:.1}M", v / 1e6)
     } else if a >= 1e4 {
         format!("{:.0}k", v / 1e3)
-    } else if a >= 100.0 {
-        format!("{v:.0}")
-    } else if a >= 1.0 {
-        format!("{v:.1}")
     } else {
-        format!("{v:.2}")
+        let step = (span / 6.0).abs();
+        let by_step = if step >= 1.0 || !step.is_finite() || step == 0.0 {
+            0
+        } else {
+            (-step.log10()).ceil().clamp(1.0, 4.0) as usize
+        };
+        // A tick between the step's decimals (0.25 on a 0.1 grid) keeps its own.
+        let exact = (0..=4)
+            .find(|&d| {
+                let m = 10f64.powi(d as i32);
+                ((v * m).round() - v * m).abs() < 1e-6
+            })
+            .unwrap_or(4);
+        let decimals = by_step.max(exact);
+        let text = format!("{v:.decimals$}");
+        // "-0.0" reads as a different tick from "0.0".
+        if text
+            .trim_start_matches('-')
+            .chars()
+            .all(|c| c == '0' || c == '.')
+        {
+            text.trim_start_matches('-').to_string()
+        } else {
+            text
+        }
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn tick_labels_carry_the_decimals_their_axis_needs() {
+        assert_eq!(tick(2.0, 8.0), "2");
+        assert_eq!(tick(0.0, 8.0), "0");
+        assert_eq!(tick(0.4, 1.0), "0.4");
+        assert_eq!(tick(0.25, 1.0), "0.25");
+        assert_eq!(tick(-0.0, 1.0), "0.0");
+        assert_eq!(tick(-0.2, 1.0), "-0.2");
+        assert_eq!(tick(20.0, 64.0), "20");
+        assert_eq!(tick(500_000.0, 2e6), "500k");
+        assert_eq!(tick(1_500_000.0, 2e6), "1.5M");
+    }
 
     #[test]
     fn a_figure_has_ticks_labels_a_legend_and_a_band_in_svg_and_png() {
@@ -336,7 +371,7 @@ mod tests {
             "defender win rate",
             "hard",
             "k\n</text>",
-            "\n0.80\n",
+            "\n0.8\n",
             "polyline",
             "polygon",
         ] {
