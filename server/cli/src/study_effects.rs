@@ -159,6 +159,9 @@ pub struct Effects {
     pub claims: Vec<String>,
 }
 
+/// Figure 4's per-step curves end where fewer episodes than this are still running.
+const MIN_RUNNING: u64 = 5;
+
 /// Figure 4 from the hard 2v2 and hard 3v3 models (either may be missing), into `out`
 /// (`fig4.md`, `fig4-strategy.svg` / `.png`).
 pub fn figure4(
@@ -179,7 +182,7 @@ pub fn figure4(
         let mut series = Vec::new();
         let _ = writeln!(
             md,
-            "## Strategy forced ({name}, {n} episodes per arm)\n\nThe defenders' mean x position (the fort is at x = 0; left is negative): each episode's mean over its steps and alive defenders, then the mean over episodes with its 95% interval; the figure `fig4-strategy.svg` shows it per step.\n\n| Strategy | mean defender x | 95% interval |\n|---|---|---|"
+            "## Strategy forced ({name}, {n} episodes per arm)\n\nThe defenders' mean x position (the fort is at x = 0; left is negative): each episode's mean over its steps and alive defenders, then the mean over episodes with its 95% interval; the figure `fig4-strategy.svg` shows it per step, while at least {MIN_RUNNING} episodes are still running.\n\n| Strategy | mean defender x | 95% interval |\n|---|---|---|"
         );
         let mut arms: Vec<(String, Vec<(ConceptValue, Option<usize>)>)> =
             vec![("not forced".into(), Vec::new())];
@@ -193,12 +196,13 @@ pub fn figure4(
             let t = play(policy, &sim, &forced, n, seed, device)?;
             let (mean, half) = mean_ci(&t.x_by_episode);
             let _ = writeln!(md, "| {label} | {mean:+.3} | ±{half:.3} |");
-            // Per step: the mean over the episodes still running, and its 95% interval.
+            // Per step: the mean over the episodes still running, and its 95% interval, while
+            // enough of them run for a mean (a single long episode's path is not one).
             let per_step: Vec<(f64, f64, f64)> = t
                 .x_by_step
                 .iter()
                 .enumerate()
-                .filter(|(_, s)| s.2 > 0)
+                .filter(|(_, s)| s.2 >= MIN_RUNNING)
                 .map(|(i, &(sum, sq, k))| {
                     let k = k as f64;
                     let m = sum / k;
