@@ -610,7 +610,7 @@ fn write_table1(req: &StudyRequest, rows: &[Row], tests: &[Comparison]) -> Resul
                                 && c.what.starts_with(&format!("{} intervened", r.variant))
                         })
                         .map_or(f64::NAN, |c| c.holm_p_value);
-                    format!("{p:.4} ({holm:.4})")
+                    format!("{} ({})", p_cell(p), p_cell(holm))
                 });
                 let _ = writeln!(
                     md,
@@ -629,8 +629,10 @@ fn write_table1(req: &StudyRequest, rows: &[Row], tests: &[Comparison]) -> Resul
             {
                 let _ = writeln!(
                     md,
-                    "| {} | {:.4} | {:.4} |",
-                    c.what, c.p_value, c.holm_p_value
+                    "| {} | {} | {} |",
+                    c.what,
+                    p_cell(c.p_value),
+                    p_cell(c.holm_p_value)
                 );
             }
             md.push('\n');
@@ -718,7 +720,7 @@ Win rate, mean (std) over seeds, {} episodes per seed; Fisher's exact test of ea
                 a.seeds.len(),
                 a.win_rate_mean,
                 rate_spread(a.win_rate_std, a.seeds.len()),
-                p.map_or("-".into(), |p| format!("{p:.4}"))
+                p.map_or("-".into(), p_cell)
             );
             found.push((name, label, a.win_rate_mean, p));
         }
@@ -774,7 +776,7 @@ Win rate, mean (std) over seeds, {} episodes per seed; Fisher's exact test, seed
         };
         let _ = writeln!(
             md,
-            "| {} | `{}` | {ego_name} | {:.3} ({}), {} {} | {:.3} ({}), {} {} | {:.4} |",
+            "| {} | `{}` | {ego_name} | {:.3} ({}), {} {} | {:.3} ({}), {} {} | {} |",
             w.teams,
             w.profile,
             e.win_rate_mean,
@@ -785,7 +787,7 @@ Win rate, mean (std) over seeds, {} episodes per seed; Fisher's exact test, seed
             rate_spread(w.win_rate_std, w.seeds.len()),
             w.seeds.len(),
             plural(w.seeds.len(), "seed"),
-            fisher_of(&pooled_wins(w), &pooled_wins(e))
+            p_cell(fisher_of(&pooled_wins(w), &pooled_wins(e)))
         );
         written += 1;
     }
@@ -975,14 +977,14 @@ fn write_claims(
                 };
                 let _ = writeln!(
                     md,
-                    "| {claim} | {t} `{profile}` | hard {:.3} ({} {}) vs {other} {:.3} ({} {}), Holm p = {} | {verdict} |",
+                    "| {claim} | {t} `{profile}` | hard {:.3} ({} {}) vs {other} {:.3} ({} {}), {} | {verdict} |",
                     h.win_rate_mean,
                     h.seeds.len(),
                     plural(h.seeds.len(), "seed"),
                     o.win_rate_mean,
                     o.seeds.len(),
                     plural(o.seeds.len(), "seed"),
-                    p.map_or("-".into(), |p| format!("{p:.4}")),
+                    p.map_or("Holm p -".into(), |p| p_phrase("Holm p", p)),
                 );
             }
         }
@@ -1026,8 +1028,9 @@ fn write_claims(
             let p = gain_difference_p(&gr, &gs);
             let _ = writeln!(
                 md,
-                "| intervention helps more under the shift | {t} | gain of the oracle (hard, {n} {}): `sim` {sim:+.3}, `real` {real:+.3}, p = {p:.4} | {} |",
+                "| intervention helps more under the shift | {t} | gain of the oracle (hard, {n} {}): `sim` {sim:+.3}, `real` {real:+.3}, {} | {} |",
                 plural(n, "seed"),
+                p_phrase("p", p),
                 verdict_of(real > sim, p)
             );
         }
@@ -1040,9 +1043,10 @@ fn write_claims(
                 let p = gain_difference_p(&e, &base_e);
                 let _ = writeln!(
                     md,
-                    "| intervention helps more in larger teams | {t} vs {base_t} `sim` | gain of the oracle (hard): {g:+.3} ({n} {}) vs {base_g:+.3} ({base_n} {}), p = {p:.4} | {} |",
+                    "| intervention helps more in larger teams | {t} vs {base_t} `sim` | gain of the oracle (hard): {g:+.3} ({n} {}) vs {base_g:+.3} ({base_n} {}), {} | {} |",
                     plural(n, "seed"),
                     plural(base_n, "seed"),
+                    p_phrase("p", p),
                     verdict_of(g > base_g, p)
                 );
             }
@@ -1104,6 +1108,24 @@ fn erfc(x: f64) -> f64 {
         r
     } else {
         2.0 - r
+    }
+}
+
+/// A p value as a table cell: four decimals, or "< 0.0001" below what four decimals show.
+pub(crate) fn p_cell(p: f64) -> String {
+    if p < 1e-4 {
+        "< 0.0001".into()
+    } else {
+        format!("{p:.4}")
+    }
+}
+
+/// A p value in a sentence: "`name` = 0.0402", or "`name` < 0.0001".
+pub(crate) fn p_phrase(name: &str, p: f64) -> String {
+    if p < 1e-4 {
+        format!("{name} < 0.0001")
+    } else {
+        format!("{name} = {p:.4}")
     }
 }
 
@@ -1321,6 +1343,14 @@ mod tests {
         assert!(err.contains("has no study section"), "{err}");
         let err = marked_section(&format!("{README_END}\n{README_BEGIN}\n"), p).unwrap_err();
         assert!(err.to_string().contains("after the line"), "{err}");
+    }
+
+    #[test]
+    fn p_values_below_four_decimals_read_as_below_them() {
+        assert_eq!(p_cell(0.0402), "0.0402");
+        assert_eq!(p_cell(3e-9), "< 0.0001");
+        assert_eq!(p_phrase("Holm p", 0.0009), "Holm p = 0.0009");
+        assert_eq!(p_phrase("p", 0.0), "p < 0.0001");
     }
 
     #[test]

@@ -306,7 +306,7 @@ pub fn figure4(
                 if target.is_none() {
                     "-".into()
                 } else {
-                    format!("{p:.4}")
+                    crate::study::p_cell(p)
                 }
             );
         }
@@ -321,7 +321,7 @@ pub fn figure4(
             };
             let figures: Vec<String> = shared
                 .iter()
-                .map(|s| format!("{:.3} (p = {:.4})", s.0, s.1))
+                .map(|s| format!("{:.3} ({})", s.0, crate::study::p_phrase("p", s.1)))
                 .collect();
             claims.push(format!(
                 "| a shared Target lowers the win rate | {name} `sim` | win rate {:.3} unforced; both on one opponent: {} | {verdict} |",
