@@ -984,7 +984,7 @@ fn write_claims(
                     o.win_rate_mean,
                     o.seeds.len(),
                     plural(o.seeds.len(), "seed"),
-                    p.map_or("Holm p -".into(), |p| p_phrase("Holm p", p)),
+                    p.map_or("Holm p = -".into(), |p| p_phrase("Holm p", p)),
                 );
             }
         }
