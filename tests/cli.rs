@@ -752,12 +752,18 @@ fn study_writes_table1_and_figure3_from_runs_over_seeds() {
     let claims = std::fs::read_to_string(out.join("claims.md")).unwrap();
     for want in [
         "| hard beats base | 2v2 `sim` |",
+        "| base holds up better than plain hard under the shift | 2v2 `real` |",
         "| hard beats soft | 2v2 `real` |",
         "| intervention helps more under the shift | 2v2 |",
         "| dropping Orientation and Position hurts most | 2v2 `sim` |",
     ] {
         assert!(claims.contains(want), "claims.md lacks {want}:\n{claims}");
     }
+    // The paper claims hard above base in simulation only; under the shift it saw the opposite.
+    assert!(
+        !claims.contains("| hard beats base | 2v2 `real` |"),
+        "{claims}"
+    );
     let ablation = std::fs::read_to_string(out.join("table3-interventions.md")).unwrap();
     assert!(ablation.contains("| 2v2 | `sim` | 2 |") && ablation.contains("| 2v2 | `real` | 2 |"));
     assert!(ablation.contains("R, T, P, O"), "{ablation}");

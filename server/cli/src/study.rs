@@ -953,9 +953,23 @@ fn write_claims(
         "# The paper's claims against these runs\n\nFrom `table1.md` ({} episodes per seed and arm). A comparison is *reproduced* when it goes the paper's way with a Holm-adjusted p below 0.05 (Fisher's exact test, seeds pooled), *not significant* when it goes that way without, and *not reproduced* when it goes the other way. \"Intervention helps more\" compares the oracle's per-episode gain (intervened minus plain win, on the same episodes, seeds pooled) between two setups with a two-sided z-test (uncorrected).\n\n| claim | setup | figures | verdict |\n|---|---|---|---|\n",
         req.episodes
     );
-    for (claim, other) in [("hard beats base", "base"), ("hard beats soft", "soft")] {
+    // Which way the paper's results go: hard above base and soft in simulation; under the shift,
+    // its plain concept models fall and the baseline holds up (Sec. 5, "Real-world": "the win
+    // rates are drastically reduced for the concept policy models, but surprisingly not for the
+    // baseline model"; Table 1 lines 10-12: hard 0.25, soft 0.10, base 0.35).
+    let pairs: [(&str, &str, &[&str], bool); 3] = [
+        ("hard beats base", "base", &["sim"], true),
+        (
+            "base holds up better than plain hard under the shift",
+            "base",
+            &["real"],
+            false,
+        ),
+        ("hard beats soft", "soft", &["sim", "real"], true),
+    ];
+    for (claim, other, profiles, hard_above) in pairs {
         for t in &teams {
-            for profile in ["sim", "real"] {
+            for &profile in profiles {
                 let (Some(h), Some(o)) = (find(t, profile, "hard"), find(t, profile, other)) else {
                     continue;
                 };
@@ -964,16 +978,25 @@ fn write_claims(
                     profile,
                     &format!("hard vs {other}, seeds pooled (Fisher)"),
                 );
-                let verdict = match (h.win_rate_mean.total_cmp(&o.win_rate_mean), p) {
-                    (std::cmp::Ordering::Greater, Some(p)) if p < 0.05 => "reproduced",
-                    (std::cmp::Ordering::Greater, _) => "not significant",
-                    (std::cmp::Ordering::Equal, _) => "not reproduced (equal)",
-                    (std::cmp::Ordering::Less, Some(p)) if p < 0.05 => {
-                        "not reproduced (significantly the other way)"
+                let order = h.win_rate_mean.total_cmp(&o.win_rate_mean);
+                let paper_way = if hard_above {
+                    std::cmp::Ordering::Greater
+                } else {
+                    std::cmp::Ordering::Less
+                };
+                let significant = p.is_some_and(|p| p < 0.05);
+                let verdict = if order == std::cmp::Ordering::Equal {
+                    "not reproduced (equal)"
+                } else if order == paper_way {
+                    if significant {
+                        "reproduced"
+                    } else {
+                        "not significant"
                     }
-                    (std::cmp::Ordering::Less, _) => {
-                        "not reproduced (the other way, not significant)"
-                    }
+                } else if significant {
+                    "not reproduced (significantly the other way)"
+                } else {
+                    "not reproduced (the other way, not significant)"
                 };
                 let _ = writeln!(
                     md,
