@@ -950,7 +950,7 @@ fn write_claims(
     teams.sort_by_key(|t| (teams_order(t), *t));
     teams.dedup();
     let mut md = format!(
-        "# The paper's claims against these runs\n\nFrom `table1.md` ({} episodes per seed and arm). A comparison is *reproduced* when it goes the paper's way with a Holm-adjusted p below 0.05 (Fisher's exact test, seeds pooled), *not significant* when it goes that way without, and *not reproduced* when it goes the other way. \"Intervention helps more\" compares the oracle's per-episode gain (intervened minus plain win, on the same episodes, seeds pooled) between two setups with a two-sided z-test (uncorrected).\n\n| claim | setup | figures | verdict |\n|---|---|---|---|\n",
+        "# The paper's claims against these runs\n\nFrom `table1.md` ({} episodes per seed and arm). A comparison is *reproduced* when it goes the paper's way with a Holm-adjusted p below 0.05 (Fisher's exact test, seeds pooled), *not significant* when it goes that way without, and *not reproduced* when it goes the other way. The claims about the oracle's gain compare its per-episode gain (intervened minus plain win, on the same episodes, seeds pooled) between two setups or models with a two-sided z-test (uncorrected). Under the shift the paper saw the opposite of \"hard beats base\" (its plain concept models fell, the baseline held up: Sec. 5, Real-world), so `real` is tested that way round.\n\n| claim | setup | figures | verdict |\n|---|---|---|---|\n",
         req.episodes
     );
     // Which way the paper's results go: hard above base and soft in simulation; under the shift,
@@ -1034,12 +1034,13 @@ fn write_claims(
     }
     // Intervention gain (intervened - plain, hard) by setup, and its per-episode values for the
     // test between setups.
-    let gain = |t: &str, profile: &str| {
-        find(t, profile, "hard").and_then(|h| {
+    let gain_of = |t: &str, profile: &str, variant: &str| {
+        find(t, profile, variant).and_then(|h| {
             h.intervened_mean
                 .map(|m| (m - h.win_rate_mean, episode_gains(h), h.seeds.len()))
         })
     };
+    let gain = |t: &str, profile: &str| gain_of(t, profile, "hard");
     let verdict_of = |more: bool, p: f64| match (more, p < 0.05) {
         (true, true) => "reproduced",
         (true, false) => "not significant",
@@ -1055,6 +1056,23 @@ fn write_claims(
                 plural(n, "seed"),
                 p_phrase("p", p),
                 verdict_of(real > sim, p)
+            );
+        }
+    }
+    // Under the shift the paper's oracle lifted hard (0.25 -> 0.95) and not soft (0.10 -> 0.00),
+    // whose residual carries the shifted features past any correction (appendix, Table 1 notes).
+    for t in &teams {
+        if let (Some((hard, gh, n)), Some((soft, gs, m))) =
+            (gain(t, "real"), gain_of(t, "real", "soft"))
+        {
+            let p = gain_difference_p(&gh, &gs);
+            let _ = writeln!(
+                md,
+                "| under the shift the oracle lifts hard more than soft | {t} `real` | gain of the oracle: hard {hard:+.3} ({n} {}), soft {soft:+.3} ({m} {}), {} | {} |",
+                plural(n, "seed"),
+                plural(m, "seed"),
+                p_phrase("p", p),
+                verdict_of(hard > soft, p)
             );
         }
     }
