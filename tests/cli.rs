@@ -765,6 +765,11 @@ fn study_writes_table1_and_figure3_from_runs_over_seeds() {
         !claims.contains("| hard beats base | 2v2 `real` |"),
         "{claims}"
     );
+    // The paper's concept ablations are in simulation only.
+    assert!(
+        !claims.contains("| dropping Orientation and Position hurts most | 2v2 `real` |"),
+        "{claims}"
+    );
     let ablation = std::fs::read_to_string(out.join("table3-interventions.md")).unwrap();
     assert!(ablation.contains("| 2v2 | `sim` | 2 |") && ablation.contains("| 2v2 | `real` | 2 |"));
     assert!(ablation.contains("R, T, P, O"), "{ablation}");

@@ -724,7 +724,9 @@ Win rate, mean (std) over seeds, {} episodes per seed; Fisher's exact test of ea
             );
             found.push((name, label, a.win_rate_mean, p));
         }
-        if found.len() == CONCEPT_ABLATIONS.len() {
+        // The paper's concept ablations are in simulation only (Table 3's caption); the `real`
+        // rows stay in the table, beyond the claim.
+        if found.len() == CONCEPT_ABLATIONS.len() && profile == "sim" {
             let worst = found
                 .iter()
                 .min_by(|a, b| a.2.total_cmp(&b.2))
