@@ -754,6 +754,7 @@ fn study_writes_table1_and_figure3_from_runs_over_seeds() {
         "| hard beats base | 2v2 `sim` |",
         "| base holds up better than plain hard under the shift | 2v2 `real` |",
         "| hard beats soft | 2v2 `real` |",
+        "| hard learns faster than base | 2v2 `sim` |",
         "| intervention helps more under the shift | 2v2 |",
         "| under the shift the oracle lifts hard more than soft | 2v2 `real` |",
         "| dropping Orientation and Position hurts most | 2v2 `sim` |",

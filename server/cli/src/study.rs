@@ -410,10 +410,14 @@ pub fn study(req: StudyRequest) -> Result<()> {
     write_table1(&req, &table_rows, &tests)?;
     let concept_ablation = write_concept_ablation(&req, &table_rows, &ablation_rows)?;
     write_frame_ablation(&req, &table_rows, &ablation_rows)?;
-    write_figure3(&req, &runs)?;
+    let learning = write_figure3(&req, &runs)?;
     write_intervention_ablation(&req, &table_rows, &runs)?;
     let effects = write_effects(&req, &runs)?;
-    let more: Vec<String> = concept_ablation.into_iter().chain(effects).collect();
+    let more: Vec<String> = learning
+        .into_iter()
+        .chain(concept_ablation)
+        .chain(effects)
+        .collect();
     let claims = write_claims(&req, &table_rows, &tests, &more)?;
     let summary = write_summary(&req, &table_rows, &runs, &training, &claims)?;
     if let Some(readme) = &req.readme {
@@ -1181,8 +1185,9 @@ fn plural(n: usize, word: &str) -> String {
     }
 }
 
-/// Learning curves over seeds, steps to 0.8 and the spread of final win rates.
-fn write_figure3(req: &StudyRequest, runs: &[Run]) -> Result<()> {
+/// Learning curves over seeds, steps to 0.8 and the spread of final win rates; returns the claims
+/// lines on sample efficiency (hard against base and soft, by the mean curve's steps to 0.8).
+fn write_figure3(req: &StudyRequest, runs: &[Run]) -> Result<Vec<String>> {
     let mut md = String::from(
         "# Figure 3: learning over seeds\n\nThe evaluation win rate during training (each run's own evaluations, 100 episodes each by default), against environment steps. Steps to 0.8: the first evaluation at which the mean over seeds reaches 0.8, and per seed (mean (std) over the seeds that reach it). Final: the last evaluation's win rate, mean (std, min, max) over seeds.\n\n| teams | model | seeds | steps to 0.8 (mean curve) | steps to 0.8 per seed, mean (std) [reached] | final win rate, mean (std) [min, max] |\n|---|---|---|---|---|---|\n",
     );
@@ -1195,8 +1200,11 @@ fn write_figure3(req: &StudyRequest, runs: &[Run]) -> Result<()> {
             .or_default()
             .push(r);
     }
+    let mut claims = Vec::new();
     for (teams, variants) in by_teams {
         let mut series = Vec::new();
+        // Per model: the mean curve's steps to 0.8 (None: not reached) and its seeds.
+        let mut reach: BTreeMap<&str, (Option<f64>, usize)> = BTreeMap::new();
         let mut ordered: Vec<(&str, Vec<&Run>)> = variants.into_iter().collect();
         ordered.sort_by_key(|(v, _)| variant_order(v));
         for (variant, seeds) in ordered {
@@ -1254,6 +1262,7 @@ fn write_figure3(req: &StudyRequest, runs: &[Run]) -> Result<()> {
             let f_min = finals.iter().copied().fold(f64::INFINITY, f64::min);
             let f_max = finals.iter().copied().fold(f64::NEG_INFINITY, f64::max);
             let steps = |x: f64| format!("{:.0}k", x / 1e3);
+            reach.insert(variant, (to_08, curves.len()));
             let _ = writeln!(
                 md,
                 "| {teams} | {variant} | {} | {} | {} [{} of {}] | {f_mean:.3} ({}) [{f_min:.2}, {f_max:.2}] |",
@@ -1282,6 +1291,27 @@ fn write_figure3(req: &StudyRequest, runs: &[Run]) -> Result<()> {
                 band,
             });
         }
+        for other in ["base", "soft"] {
+            let (Some(&(hard, n)), Some(&(theirs, m))) = (reach.get("hard"), reach.get(other))
+            else {
+                continue;
+            };
+            let shown =
+                |x: Option<f64>| x.map_or("not reached".into(), |x| format!("{:.0}k", x / 1e3));
+            let verdict = match (hard, theirs) {
+                (Some(h), Some(o)) if h < o => "reproduced (descriptive)",
+                (Some(_), None) => "reproduced (descriptive)",
+                (None, None) => "neither reaches 0.8",
+                _ => "not reproduced (descriptive)",
+            };
+            claims.push(format!(
+                "| hard learns faster than {other} | {teams} `sim` | environment steps until the mean evaluation curve reaches 0.8: hard {} ({n} {}), {other} {} ({m} {}) | {verdict} |",
+                shown(hard),
+                plural(n, "seed"),
+                shown(theirs),
+                plural(m, "seed"),
+            ));
+        }
         if series.is_empty() {
             continue;
         }
@@ -1295,7 +1325,7 @@ fn write_figure3(req: &StudyRequest, runs: &[Run]) -> Result<()> {
         write_figure(&req.out.join(format!("fig3-{teams}")), &[chart], 1)?;
     }
     std::fs::write(req.out.join("fig3.md"), md)?;
-    Ok(())
+    Ok(claims)
 }
 
 /// The oracle subsets of the paper's intervention ablation between none and all, as labels and
