@@ -625,6 +625,8 @@ fn study_writes_table1_and_figure3_from_runs_over_seeds() {
         "# Title\n\nbefore\n<!-- intervene study: begin -->\nold results\n<!-- intervene study: end -->\nafter\n",
     )
     .unwrap();
+    let shipped = out.with_extension("shipped");
+    let _ = std::fs::remove_dir_all(&shipped);
     let study = |episodes: &str| {
         intervene(&[
             "study",
@@ -636,10 +638,33 @@ fn study_writes_table1_and_figure3_from_runs_over_seeds() {
             episodes,
             "--readme",
             readme.to_str().unwrap(),
+            "--ship",
+            shipped.to_str().unwrap(),
         ])
     };
     let o = study("6");
     assert!(o.status.success(), "{}", stderr(&o));
+    // Shipping chose between the two hard seeds on fresh episodes (equal checkpoints: the lower
+    // seed), and copied each model with its config and provenance.
+    let provenance: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(shipped.join("hard-2v2/provenance.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(provenance["seed"], 1, "{provenance}");
+    let scores = &provenance["seed_choice"]["win_rate_by_seed"];
+    assert!(
+        scores["1"].is_number() && scores["1"] == scores["2"],
+        "{provenance}"
+    );
+    assert_eq!(provenance["seed_choice"]["episodes"], 6);
+    for model in ["hard-2v2", "soft-2v2", "base-2v2", "hard-3v3"] {
+        assert!(shipped.join(model).join("weights.bpk").exists(), "{model}");
+    }
+    assert!(
+        stdout(&o).contains("study: shipped hard-2v2: seed 1 of 2"),
+        "{}",
+        stdout(&o)
+    );
     // Every table and plot is written.
     for file in [
         "table1.md",

@@ -356,7 +356,7 @@ fn main() -> Result<()> {
                 }
             }
             if let Some(dir) = &a.ship {
-                for line in study::ship_best(&a.runs, dir)? {
+                for line in study::ship_best(&a.runs, dir, a.episodes, &device)? {
                     println!("study: shipped {line}");
                 }
             }

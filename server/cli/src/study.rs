@@ -34,11 +34,13 @@
 //!   the best seed of each hard (and soft) model.
 //!
 //! A run still training (a `latest/` checkpoint but no `done` marker) is left out, and said so.
-//! The best seed of a model is the one whose `best/` checkpoint scored highest on the selection
-//! episodes (`best/eval.json`, seed family `SELECTION_SEED`).
+//! The best seed of a model (the shipped one, and the one Figure 4 and the budget curves use) is
+//! the one whose checkpoint wins most often on `sim` over `-n` episodes of its own seed family,
+//! `SEED_CHOICE_SEED` ([`seed_choice`]); each run's `best/` itself was picked within the run on
+//! the selection episodes (`best/eval.json`, seed family `SELECTION_SEED`).
 //!
 //! Evaluation episodes take their seeds from `--seed` (default 2027), a family training (which
-//! uses the run's seed) and selection (`SELECTION_SEED`) never use.
+//! uses the run's seed), selection (`SELECTION_SEED`) and the choice between seeds never use.
 
 use anyhow::{bail, Context, Result};
 use burn::tensor::Device;
@@ -812,23 +814,121 @@ fn selection_score(run: &Run) -> Option<f64> {
     v["report"]["win_rate"]["rate"].as_f64()
 }
 
-/// The best seed of `teams`/`variant` by selection score (the first seed when none has one).
-fn best_run<'a>(runs: &'a [Run], teams: &str, variant: &str) -> Option<&'a Run> {
+/// Seed family of the choice between a model's seeds (`--ship`, and the seeds Figure 4 and the
+/// budget curves use): neither training's, the runs' own selection's (`SELECTION_SEED`), the
+/// budget calibration's nor the evaluation's (`--seed`).
+pub const SEED_CHOICE_SEED: u64 = 0x5eed_c401;
+
+/// Scores of the seeds of `teams`/`variant` for the choice between them: each finished run's
+/// checkpoint's plain win rate on `sim` over `episodes` episodes from [`SEED_CHOICE_SEED`]. The
+/// selection episodes cannot decide it: they are 100, they picked each run's `best/` (so its
+/// score there is its maximum), and several 2v2 seeds score 1.00 on them. A model with one seed
+/// needs no choice and gets no score.
+fn seed_choice(
+    runs: &[Run],
+    teams: &str,
+    variant: &str,
+    episodes: u64,
+    device: &Device,
+) -> Result<BTreeMap<u64, f64>> {
+    let candidates: Vec<&Run> = runs
+        .iter()
+        .filter(|r| r.teams == teams && r.variant == variant)
+        .collect();
+    let mut scores = BTreeMap::new();
+    if candidates.len() < 2 {
+        return Ok(scores);
+    }
+    for run in candidates {
+        let dir = crate::learn::resolve_checkpoint(&run.dir)?;
+        let policy = load_policy(&dir, device)?;
+        let spec = intervene_train::EvalSpec {
+            game: GameConfig::profile("sim")?.with_frame(policy.config.observation_frame),
+            teams: policy.config.teams(),
+            strategy: StrategyChoice::Sampled,
+            episodes,
+            seed: SEED_CHOICE_SEED,
+            oracle: Vec::new(),
+            oracle_mode: OracleMode::Corrective,
+            sampling: Sampling::Sample,
+            budget: None,
+        };
+        let report = intervene_train::evaluate(&policy, &spec, device)?;
+        scores.insert(run.seed, report.win_rate.rate);
+    }
+    Ok(scores)
+}
+
+/// The best seed of `teams`/`variant` by `score` (the lowest seed among equals, and when none has
+/// a score).
+fn best_run<'a>(
+    runs: &'a [Run],
+    teams: &str,
+    variant: &str,
+    score: impl Fn(&Run) -> Option<f64>,
+) -> Option<&'a Run> {
     runs.iter()
         .filter(|r| r.teams == teams && r.variant == variant)
         .max_by(|a, b| {
-            selection_score(a)
+            score(a)
                 .unwrap_or(f64::MIN)
-                .total_cmp(&selection_score(b).unwrap_or(f64::MIN))
+                .total_cmp(&score(b).unwrap_or(f64::MIN))
                 .then(b.seed.cmp(&a.seed))
         })
 }
 
-/// Copies the best seed (by selection score) of every Table 1 model that has a finished run into
-/// `dir/<variant>-<teams>/`: its checkpoint (`model.json`, `weights.bpk`), the run's config as
-/// `train.json`, the selecting evaluation as `selection-eval.json`, and a `provenance.json` naming
-/// the run, its seed and its score. Returns one line per model shipped.
-pub fn ship_best(runs_root: &Path, dir: &Path) -> Result<Vec<String>> {
+/// The best seed of `teams`/`variant` by [`seed_choice`], with the scores.
+fn chosen_run<'a>(
+    runs: &'a [Run],
+    teams: &str,
+    variant: &str,
+    episodes: u64,
+    device: &Device,
+) -> Result<Option<(&'a Run, BTreeMap<u64, f64>)>> {
+    let scores = seed_choice(runs, teams, variant, episodes, device)?;
+    Ok(best_run(runs, teams, variant, |r| scores.get(&r.seed).copied()).map(|r| (r, scores)))
+}
+
+/// Copies a run's checkpoint into `to` as a shipped model: `model.json` and `weights.bpk`, the
+/// run's config as `train.json`, the evaluation that selected the checkpoint within its run as
+/// `selection-eval.json`, and `provenance`.
+fn ship_run(run: &Run, to: &Path, provenance: &serde_json::Value) -> Result<()> {
+    let from = crate::learn::resolve_checkpoint(&run.dir)?;
+    std::fs::create_dir_all(to).with_context(|| format!("creating {}", to.display()))?;
+    for file in ["model.json", "weights.bpk"] {
+        std::fs::copy(from.join(file), to.join(file)).with_context(|| {
+            format!("copying {} to {}", from.join(file).display(), to.display())
+        })?;
+    }
+    // One the run lacks is removed, not left stale from an earlier model.
+    for (source, name) in [
+        (run.dir.join("config.json"), "train.json"),
+        (from.join("eval.json"), "selection-eval.json"),
+    ] {
+        if source.exists() {
+            std::fs::copy(&source, to.join(name))
+                .with_context(|| format!("copying {} to {}", source.display(), to.display()))?;
+        } else if to.join(name).exists() {
+            std::fs::remove_file(to.join(name))?;
+        }
+    }
+    std::fs::write(
+        to.join("provenance.json"),
+        serde_json::to_string_pretty(provenance)?,
+    )?;
+    Ok(())
+}
+
+/// Copies the best seed (by [`seed_choice`] over `episodes` episodes) of every Table 1 model that
+/// has a finished run into `dir/<variant>-<teams>/` ([`ship_run`]), with a `provenance.json`
+/// naming the run, its seed, its selection score and every seed's score in the choice. Returns
+/// one line per model shipped.
+pub fn ship_best(
+    runs_root: &Path,
+    dir: &Path,
+    episodes: u64,
+    device: &Device,
+) -> Result<Vec<String>> {
     let runs = discover(runs_root)?.runs;
     let mut keys: Vec<(String, String)> = runs
         .iter()
@@ -839,30 +939,9 @@ pub fn ship_best(runs_root: &Path, dir: &Path) -> Result<Vec<String>> {
     keys.dedup();
     let mut shipped = Vec::new();
     for (teams, variant) in keys {
-        let Some(run) = best_run(&runs, &teams, &variant) else {
+        let Some((run, scores)) = chosen_run(&runs, &teams, &variant, episodes, device)? else {
             continue;
         };
-        let from = crate::learn::resolve_checkpoint(&run.dir)?;
-        let to = dir.join(format!("{variant}-{teams}"));
-        std::fs::create_dir_all(&to).with_context(|| format!("creating {}", to.display()))?;
-        for file in ["model.json", "weights.bpk"] {
-            std::fs::copy(from.join(file), to.join(file)).with_context(|| {
-                format!("copying {} to {}", from.join(file).display(), to.display())
-            })?;
-        }
-        // The run's training config and the evaluation that selected the checkpoint go with it,
-        // under the names the shipped folders use; one the run lacks is removed, not left stale.
-        for (source, name) in [
-            (run.dir.join("config.json"), "train.json"),
-            (from.join("eval.json"), "selection-eval.json"),
-        ] {
-            if source.exists() {
-                std::fs::copy(&source, to.join(name))
-                    .with_context(|| format!("copying {} to {}", source.display(), to.display()))?;
-            } else if to.join(name).exists() {
-                std::fs::remove_file(to.join(name))?;
-            }
-        }
         let seeds = runs
             .iter()
             .filter(|r| r.teams == teams && r.variant == variant)
@@ -872,15 +951,20 @@ pub fn ship_best(runs_root: &Path, dir: &Path) -> Result<Vec<String>> {
             "seed": run.seed,
             "selection_win_rate": selection_score(run),
             "seeds_considered": seeds,
+            "seed_choice": {
+                "profile": "sim",
+                "episodes": episodes,
+                "seed": SEED_CHOICE_SEED,
+                "win_rate_by_seed": scores,
+            },
         });
-        std::fs::write(
-            to.join("provenance.json"),
-            serde_json::to_string_pretty(&provenance)?,
-        )?;
+        ship_run(run, &dir.join(format!("{variant}-{teams}")), &provenance)?;
+        let choice = scores.get(&run.seed).map_or(String::new(), |s| {
+            format!(", {s:.3} on {episodes} seed-choice episodes")
+        });
         shipped.push(format!(
-            "{variant}-{teams}: seed {} of {seeds} (selection win rate {})",
-            run.seed,
-            selection_score(run).map_or("-".into(), |s| format!("{s:.2}"))
+            "{variant}-{teams}: seed {} of {seeds}{choice}",
+            run.seed
         ));
     }
     Ok(shipped)
@@ -888,15 +972,16 @@ pub fn ship_best(runs_root: &Path, dir: &Path) -> Result<Vec<String>> {
 
 /// Figure 4 and the budget curves on the best seeds; returns the claims lines of Figure 4.
 fn write_effects(req: &StudyRequest, runs: &[Run]) -> Result<Vec<String>> {
-    let load =
-        |teams: &str, variant: &str| -> Result<Option<(intervene_policy::ConceptPolicy, String)>> {
-            let Some(run) = best_run(runs, teams, variant) else {
-                return Ok(None);
-            };
-            let dir = crate::learn::resolve_checkpoint(&run.dir)?;
-            let name = format!("{variant} {teams} seed {}", run.seed);
-            Ok(Some((load_policy(&dir, &req.device)?, name)))
+    let load = |teams: &str,
+                variant: &str|
+     -> Result<Option<(intervene_policy::ConceptPolicy, String)>> {
+        let Some((run, _)) = chosen_run(runs, teams, variant, req.episodes, &req.device)? else {
+            return Ok(None);
         };
+        let dir = crate::learn::resolve_checkpoint(&run.dir)?;
+        let name = format!("{variant} {teams} seed {}", run.seed);
+        Ok(Some((load_policy(&dir, &req.device)?, name)))
+    };
     let hard2 = load("2v2", "hard")?;
     let hard3 = load("3v3", "hard")?;
     let soft2 = load("2v2", "soft")?;
@@ -1450,7 +1535,7 @@ mod tests {
     }
 
     #[test]
-    fn runs_in_training_are_left_out_and_the_best_seed_is_picked_by_selection_score() {
+    fn runs_in_training_are_left_out_and_the_best_seed_is_the_top_scorer() {
         let root = std::env::temp_dir().join(format!("intervene-study-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&root);
         let seed = |k: u64, score: Option<f64>, training: bool| {
@@ -1468,37 +1553,50 @@ mod tests {
         seed(2, Some(0.93), false);
         seed(3, Some(0.99), true); // still training: left out
         seed(4, None, false);
+        seed(5, Some(0.93), false); // level with seed 2: the lower seed wins
         let runs = discover(&root).unwrap().runs;
         let seeds: Vec<u64> = runs.iter().map(|r| r.seed).collect();
-        assert_eq!(seeds, [1, 2, 4]);
-        assert_eq!(best_run(&runs, "2v2", "hard").unwrap().seed, 2);
-        assert!(best_run(&runs, "3v3", "hard").is_none());
+        assert_eq!(seeds, [1, 2, 4, 5]);
+        assert_eq!(
+            best_run(&runs, "2v2", "hard", selection_score)
+                .unwrap()
+                .seed,
+            2
+        );
+        assert!(best_run(&runs, "3v3", "hard", selection_score).is_none());
+        assert_eq!(best_run(&runs, "2v2", "hard", |_| None).unwrap().seed, 1);
         std::fs::write(root.join("2v2/hard/seed-3/done"), "").unwrap();
         let runs = discover(&root).unwrap().runs;
-        assert_eq!(best_run(&runs, "2v2", "hard").unwrap().seed, 3);
-        // Shipping copies the best finished seed's checkpoint with its provenance.
-        for k in [1, 2, 3] {
-            let best = root.join(format!("2v2/hard/seed-{k}/best"));
-            std::fs::write(best.join("model.json"), format!("{{\"seed\": {k}}}")).unwrap();
-            std::fs::write(best.join("weights.bpk"), [k as u8]).unwrap();
-        }
-        let shipped = root.join("shipped");
+        assert_eq!(
+            best_run(&runs, "2v2", "hard", selection_score)
+                .unwrap()
+                .seed,
+            3
+        );
+        // Shipping a run copies its checkpoint, its config and the selecting evaluation, and
+        // replaces what an earlier model left.
+        let best = root.join("2v2/hard/seed-3/best");
+        std::fs::write(best.join("model.json"), "{\"seed\": 3}").unwrap();
+        std::fs::write(best.join("weights.bpk"), [3u8]).unwrap();
         std::fs::write(root.join("2v2/hard/seed-3/config.json"), "{\"seed\": 3}").unwrap();
-        std::fs::create_dir_all(shipped.join("hard-2v2")).unwrap();
-        std::fs::write(shipped.join("hard-2v2/train.json"), "stale").unwrap();
-        std::fs::write(shipped.join("hard-2v2/selection-eval.json"), "stale").unwrap();
-        let lines = ship_best(&root, &shipped).unwrap();
-        assert_eq!(lines.len(), 1, "{lines:?}");
-        let read = |f: &str| std::fs::read_to_string(shipped.join("hard-2v2").join(f)).unwrap();
+        let to = root.join("shipped/hard-2v2");
+        std::fs::create_dir_all(&to).unwrap();
+        std::fs::write(to.join("train.json"), "stale").unwrap();
+        std::fs::write(to.join("selection-eval.json"), "stale").unwrap();
+        let run = runs.iter().find(|r| r.seed == 3).unwrap();
+        ship_run(run, &to, &serde_json::json!({"seed": 3})).unwrap();
+        let read = |f: &str| std::fs::read_to_string(to.join(f)).unwrap();
         assert_eq!(read("model.json"), "{\"seed\": 3}");
         assert_eq!(read("train.json"), "{\"seed\": 3}");
         assert!(read("selection-eval.json").contains("0.99"));
-        let provenance: serde_json::Value = serde_json::from_str(
-            &std::fs::read_to_string(shipped.join("hard-2v2/provenance.json")).unwrap(),
-        )
-        .unwrap();
+        let provenance: serde_json::Value = serde_json::from_str(&read("provenance.json")).unwrap();
         assert_eq!(provenance["seed"], 3);
-        assert_eq!(provenance["seeds_considered"], 4);
+        // A run without a config leaves no stale train.json behind.
+        let run1 = runs.iter().find(|r| r.seed == 1).unwrap();
+        std::fs::write(root.join("2v2/hard/seed-1/best/model.json"), "{}").unwrap();
+        std::fs::write(root.join("2v2/hard/seed-1/best/weights.bpk"), [1u8]).unwrap();
+        ship_run(run1, &to, &serde_json::json!({"seed": 1})).unwrap();
+        assert!(!to.join("train.json").exists());
         let _ = std::fs::remove_dir_all(&root);
     }
 }
