@@ -355,11 +355,6 @@ fn main() -> Result<()> {
                     );
                 }
             }
-            if let Some(dir) = &a.ship {
-                for line in study::ship_best(&a.runs, dir, a.episodes, &device)? {
-                    println!("study: shipped {line}");
-                }
-            }
             study::study(study::StudyRequest {
                 runs: a.runs,
                 out: a.out,
@@ -367,6 +362,7 @@ fn main() -> Result<()> {
                 seed: a.seed,
                 device,
                 readme: a.readme,
+                ship: a.ship,
             })
         }
         Command::Train(a) => {

@@ -71,6 +71,8 @@ pub struct StudyRequest {
     /// A markdown file (the README) whose section between [`README_BEGIN`] and [`README_END`]
     /// is rewritten with `summary.md`.
     pub readme: Option<PathBuf>,
+    /// Where to ship the best seed of every Table 1 model ([`ship_best`]), before the tables.
+    pub ship: Option<PathBuf>,
 }
 
 /// The models of Table 1, in table order.
@@ -274,6 +276,12 @@ pub fn study(req: StudyRequest) -> Result<()> {
         marked_section(&text, readme)?;
     }
     let Discovered { runs, training } = discover(&req.runs)?;
+    let choices = SeedChoices::new(&runs, req.episodes, &req.device);
+    if let Some(dir) = &req.ship {
+        for line in ship_best(&choices, dir)? {
+            println!("study: shipped {line}");
+        }
+    }
     std::fs::create_dir_all(&req.out).with_context(|| format!("creating {}", req.out.display()))?;
     let mut rows: Vec<Row> = Vec::new();
     for profile in ["sim", "real"] {
@@ -414,7 +422,7 @@ pub fn study(req: StudyRequest) -> Result<()> {
     write_frame_ablation(&req, &table_rows, &ablation_rows)?;
     let learning = write_figure3(&req, &runs)?;
     write_intervention_ablation(&req, &table_rows, &runs)?;
-    let effects = write_effects(&req, &runs)?;
+    let effects = write_effects(&req, &choices)?;
     let more: Vec<String> = learning
         .into_iter()
         .chain(concept_ablation)
@@ -877,16 +885,42 @@ fn best_run<'a>(
         })
 }
 
-/// The best seed of `teams`/`variant` by [`seed_choice`], with the scores.
-fn chosen_run<'a>(
+/// The seed choice ([`seed_choice`]) of each model, computed once on first asking and shared by
+/// `--ship` and Figure 4, which both want the best seed.
+struct SeedChoices<'a> {
     runs: &'a [Run],
-    teams: &str,
-    variant: &str,
     episodes: u64,
-    device: &Device,
-) -> Result<Option<(&'a Run, BTreeMap<u64, f64>)>> {
-    let scores = seed_choice(runs, teams, variant, episodes, device)?;
-    Ok(best_run(runs, teams, variant, |r| scores.get(&r.seed).copied()).map(|r| (r, scores)))
+    device: &'a Device,
+    scores: std::cell::RefCell<BTreeMap<(String, String), BTreeMap<u64, f64>>>,
+}
+
+impl<'a> SeedChoices<'a> {
+    fn new(runs: &'a [Run], episodes: u64, device: &'a Device) -> Self {
+        Self {
+            runs,
+            episodes,
+            device,
+            scores: Default::default(),
+        }
+    }
+
+    /// The best seed of `teams`/`variant`, with every seed's score.
+    fn chosen(&self, teams: &str, variant: &str) -> Result<Option<(&'a Run, BTreeMap<u64, f64>)>> {
+        let key = (teams.to_string(), variant.to_string());
+        let cached = self.scores.borrow().get(&key).cloned();
+        let scores = match cached {
+            Some(s) => s,
+            None => {
+                let s = seed_choice(self.runs, teams, variant, self.episodes, self.device)?;
+                self.scores.borrow_mut().insert(key, s.clone());
+                s
+            }
+        };
+        Ok(
+            best_run(self.runs, teams, variant, |r| scores.get(&r.seed).copied())
+                .map(|r| (r, scores)),
+        )
+    }
 }
 
 /// Copies a run's checkpoint into `to` as a shipped model: `model.json` and `weights.bpk`, the
@@ -919,17 +953,11 @@ fn ship_run(run: &Run, to: &Path, provenance: &serde_json::Value) -> Result<()> 
     Ok(())
 }
 
-/// Copies the best seed (by [`seed_choice`] over `episodes` episodes) of every Table 1 model that
-/// has a finished run into `dir/<variant>-<teams>/` ([`ship_run`]), with a `provenance.json`
-/// naming the run, its seed, its selection score and every seed's score in the choice. Returns
-/// one line per model shipped.
-pub fn ship_best(
-    runs_root: &Path,
-    dir: &Path,
-    episodes: u64,
-    device: &Device,
-) -> Result<Vec<String>> {
-    let runs = discover(runs_root)?.runs;
+/// Copies the best seed (by [`seed_choice`]) of every Table 1 model that has a finished run into
+/// `dir/<variant>-<teams>/` ([`ship_run`]), with a `provenance.json` naming the run, its seed,
+/// its selection score and every seed's score in the choice. Returns one line per model shipped.
+fn ship_best(choices: &SeedChoices, dir: &Path) -> Result<Vec<String>> {
+    let (runs, episodes) = (choices.runs, choices.episodes);
     let mut keys: Vec<(String, String)> = runs
         .iter()
         .filter(|r| VARIANTS.contains(&r.variant.as_str()))
@@ -939,7 +967,7 @@ pub fn ship_best(
     keys.dedup();
     let mut shipped = Vec::new();
     for (teams, variant) in keys {
-        let Some((run, scores)) = chosen_run(&runs, &teams, &variant, episodes, device)? else {
+        let Some((run, scores)) = choices.chosen(&teams, &variant)? else {
             continue;
         };
         let seeds = runs
@@ -971,17 +999,16 @@ pub fn ship_best(
 }
 
 /// Figure 4 and the budget curves on the best seeds; returns the claims lines of Figure 4.
-fn write_effects(req: &StudyRequest, runs: &[Run]) -> Result<Vec<String>> {
-    let load = |teams: &str,
-                variant: &str|
-     -> Result<Option<(intervene_policy::ConceptPolicy, String)>> {
-        let Some((run, _)) = chosen_run(runs, teams, variant, req.episodes, &req.device)? else {
-            return Ok(None);
+fn write_effects(req: &StudyRequest, choices: &SeedChoices) -> Result<Vec<String>> {
+    let load =
+        |teams: &str, variant: &str| -> Result<Option<(intervene_policy::ConceptPolicy, String)>> {
+            let Some((run, _)) = choices.chosen(teams, variant)? else {
+                return Ok(None);
+            };
+            let dir = crate::learn::resolve_checkpoint(&run.dir)?;
+            let name = format!("{variant} {teams} seed {}", run.seed);
+            Ok(Some((load_policy(&dir, &req.device)?, name)))
         };
-        let dir = crate::learn::resolve_checkpoint(&run.dir)?;
-        let name = format!("{variant} {teams} seed {}", run.seed);
-        Ok(Some((load_policy(&dir, &req.device)?, name)))
-    };
     let hard2 = load("2v2", "hard")?;
     let hard3 = load("3v3", "hard")?;
     let soft2 = load("2v2", "soft")?;
@@ -1270,6 +1297,16 @@ fn plural(n: usize, word: &str) -> String {
     }
 }
 
+/// Environment steps in thousands: "1500k".
+fn steps_k(x: f64) -> String {
+    format!("{:.0}k", x / 1e3)
+}
+
+/// The steps a curve needed to reach a win rate, or that it never did.
+fn steps_to(x: Option<f64>) -> String {
+    x.map_or("not reached".into(), steps_k)
+}
+
 /// Learning curves over seeds, steps to 0.8 and the spread of final win rates; returns the claims
 /// lines on sample efficiency (hard against base and soft, by the mean curve's steps to 0.8).
 fn write_figure3(req: &StudyRequest, runs: &[Run]) -> Result<Vec<String>> {
@@ -1346,20 +1383,19 @@ fn write_figure3(req: &StudyRequest, runs: &[Run]) -> Result<Vec<String>> {
             let (f_mean, f_std) = mean_std(&finals);
             let f_min = finals.iter().copied().fold(f64::INFINITY, f64::min);
             let f_max = finals.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-            let steps = |x: f64| format!("{:.0}k", x / 1e3);
             reach.insert(variant, (to_08, curves.len()));
             let _ = writeln!(
                 md,
                 "| {teams} | {variant} | {} | {} | {} [{} of {}] | {f_mean:.3} ({}) [{f_min:.2}, {f_max:.2}] |",
                 curves.len(),
-                to_08.map_or("not reached".into(), steps),
+                steps_to(to_08),
                 if per_seed.is_empty() {
                     "-".into()
                 } else {
                     format!(
                         "{} ({})",
-                        steps(ps_mean),
-                        spread(ps_std, per_seed.len(), steps)
+                        steps_k(ps_mean),
+                        spread(ps_std, per_seed.len(), steps_k)
                     )
                 },
                 per_seed.len(),
@@ -1381,8 +1417,6 @@ fn write_figure3(req: &StudyRequest, runs: &[Run]) -> Result<Vec<String>> {
             else {
                 continue;
             };
-            let shown =
-                |x: Option<f64>| x.map_or("not reached".into(), |x| format!("{:.0}k", x / 1e3));
             let verdict = match (hard, theirs) {
                 (Some(h), Some(o)) if h < o => "reproduced (descriptive)",
                 (Some(_), None) => "reproduced (descriptive)",
@@ -1391,9 +1425,9 @@ fn write_figure3(req: &StudyRequest, runs: &[Run]) -> Result<Vec<String>> {
             };
             claims.push(format!(
                 "| hard learns faster than {other} | {teams} `sim` | environment steps until the mean evaluation curve reaches 0.8: hard {} ({n} {}), {other} {} ({m} {}) | {verdict} |",
-                shown(hard),
+                steps_to(hard),
                 plural(n, "seed"),
-                shown(theirs),
+                steps_to(theirs),
                 plural(m, "seed"),
             ));
         }
