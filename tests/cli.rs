@@ -791,6 +791,15 @@ fn study_writes_table1_and_figure3_from_runs_over_seeds() {
         !claims.contains("| hard beats base | 2v2 `real` |"),
         "{claims}"
     );
+    // "Hurts most" is tested against the next lowest ablation.
+    let ablation_claim = claims
+        .lines()
+        .find(|l| l.starts_with("| dropping Orientation and Position hurts most | 2v2 `sim` |"))
+        .unwrap();
+    assert!(
+        ablation_claim.contains("vs next lowest"),
+        "{ablation_claim}"
+    );
     // The paper's concept ablations are in simulation only.
     assert!(
         !claims.contains("| dropping Orientation and Position hurts most | 2v2 `real` |"),

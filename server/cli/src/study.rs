@@ -736,30 +736,35 @@ Win rate, mean (std) over seeds, {} episodes per seed; Fisher's exact test of ea
                 rate_spread(a.win_rate_std, a.seeds.len()),
                 p.map_or("-".into(), p_cell)
             );
-            found.push((name, label, a.win_rate_mean, p));
+            found.push((name, label, a));
         }
         // The paper's concept ablations are in simulation only (Table 3's caption); the `real`
         // rows stay in the table, beyond the claim.
         if found.len() == CONCEPT_ABLATIONS.len() && profile == "sim" {
-            let worst = found
-                .iter()
-                .min_by(|a, b| a.2.total_cmp(&b.2))
-                .expect("three ablations");
-            let rst = found.iter().find(|f| f.0 == "abl-rst").expect("abl-rst");
-            let verdict = if worst.0 == "abl-rst" && rst.3.is_some_and(|p| p < 0.05) {
-                "reproduced"
-            } else if worst.0 == "abl-rst" {
-                "lowest, but not significantly below hard"
-            } else {
-                "not reproduced"
+            // "Hurts most" is tested against the next lowest ablation, not against the full model:
+            // R, S, T must be the lowest and significantly below the runner-up.
+            let mut ranked: Vec<_> = found.iter().collect();
+            ranked.sort_by(|a, b| a.2.win_rate_mean.total_cmp(&b.2.win_rate_mean));
+            let (worst, next) = (ranked[0], ranked[1]);
+            let p_next = fisher_of(&pooled_wins(worst.2), &pooled_wins(next.2));
+            let verdict = match (worst.0 == "abl-rst", p_next < 0.05) {
+                (true, true) => "reproduced",
+                (true, false) => "lowest, but not significantly below the next lowest",
+                (false, _) => "not reproduced",
             };
-            let figures: Vec<String> = found
+            let mut figures: Vec<String> = found
                 .iter()
-                .map(|f| format!("{} {:.3}", f.1, f.2))
+                .map(|f| format!("{} {:.3}", f.1, f.2.win_rate_mean))
                 .collect();
+            figures.push(format!(
+                "lowest ({}) vs next lowest ({}): {}",
+                worst.1,
+                next.1,
+                p_phrase("p", p_next)
+            ));
             claims.push(format!(
-                "| dropping Orientation and Position hurts most | {teams} `{profile}` | {} (R, S, T drops O and P) | {verdict} |",
-                figures.join(", ")
+                "| dropping Orientation and Position hurts most | {teams} `{profile}` | {} (R, S, T drops O and P; Fisher, seeds pooled) | {verdict} |",
+                figures.join("; ")
             ));
         }
     }
