@@ -71,12 +71,72 @@ pub struct MetricsLine {
     pub eval_win_rate: Option<f64>,
 }
 
-/// Reads `metrics.jsonl` (a torn last line, from a crash, is skipped).
+/// Reads `metrics.jsonl`. A torn last line, from a crash, is skipped (a resumed run rewrites the
+/// file, so none stays mid-file); any other line that does not parse is an error naming it.
 pub fn read_metrics(path: &Path) -> Result<Vec<MetricsLine>> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    Ok(text
+    let lines: Vec<(usize, &str)> = text
         .lines()
-        .filter_map(|l| serde_json::from_str(l).ok())
-        .collect())
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+        .collect();
+    let mut out = Vec::with_capacity(lines.len());
+    for (k, &(number, line)) in lines.iter().enumerate() {
+        match serde_json::from_str(line) {
+            Ok(m) => out.push(m),
+            Err(_) if k + 1 == lines.len() => {}
+            Err(e) => anyhow::bail!(
+                "{} line {}: not a metrics line: {e}",
+                path.display(),
+                number + 1
+            ),
+        }
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn written(name: &str, text: &str) -> std::path::PathBuf {
+        let path = std::env::temp_dir().join(format!(
+            "intervene-metrics-{name}-{}.jsonl",
+            std::process::id()
+        ));
+        std::fs::write(&path, text).unwrap();
+        path
+    }
+
+    fn line(iteration: u64) -> String {
+        let m = MetricsLine {
+            metrics: IterationMetrics {
+                iteration,
+                ..Default::default()
+            },
+            eval_win_rate: None,
+        };
+        serde_json::to_string(&m).unwrap()
+    }
+
+    #[test]
+    fn a_torn_last_line_is_skipped() {
+        let path = written("torn", &format!("{}\n{}\n{{\"iter", line(1), line(2)));
+        let lines = read_metrics(&path).unwrap();
+        assert_eq!(
+            lines
+                .iter()
+                .map(|l| l.metrics.iteration)
+                .collect::<Vec<_>>(),
+            [1, 2]
+        );
+    }
+
+    #[test]
+    fn a_bad_line_mid_file_is_an_error_naming_it() {
+        let path = written("bad", &format!("{}\ngarbage\n{}\n", line(1), line(3)));
+        let err = read_metrics(&path).unwrap_err().to_string();
+        assert!(err.contains("line 2: not a metrics line"), "{err}");
+    }
 }
