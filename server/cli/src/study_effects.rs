@@ -401,7 +401,7 @@ pub fn budget_curves(
             }
         }
         charts.push(Chart {
-            title: format!("`{profile}`: win rate against the oracle's budget"),
+            title: format!("{profile}: win rate against the oracle's budget"),
             x_label: "concept groups the oracle may correct per defender and step (k)".into(),
             y_label: "defender win rate (band: 95% interval over episodes)".into(),
             series,
