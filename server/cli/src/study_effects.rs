@@ -184,8 +184,10 @@ pub fn figure4(
             md,
             "## Strategy forced ({name}, {n} episodes per arm)\n\nThe defenders' mean x position (the fort is at x = 0; left is negative): each episode's mean over its steps and alive defenders, then the mean over episodes with its 95% interval; the figure `fig4-strategy.svg` shows it per step, while at least {MIN_RUNNING} episodes are still running.\n\n| Strategy | mean defender x | 95% interval |\n|---|---|---|"
         );
-        let mut arms: Vec<(String, Vec<(ConceptValue, Option<usize>)>)> =
-            vec![("not forced".into(), Vec::new())];
+        // Each arm: its name and the concept values it forces, each with the opponent it is about
+        // (None for a concept that is not per opponent).
+        type Arm = (String, Vec<(ConceptValue, Option<usize>)>);
+        let mut arms: Vec<Arm> = vec![("not forced".into(), Vec::new())];
         for &s in Strategy::all() {
             arms.push((
                 format!("forced {}", s.name()),

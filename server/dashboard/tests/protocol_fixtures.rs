@@ -178,7 +178,7 @@ fn the_server_fixtures_are_what_a_real_session_sends() {
         );
         let text = serde_json::to_string_pretty(&value).unwrap() + "\n";
         check_golden(&dir.join(format!("{name}.json")), &text);
-        names.push(format!("{name}"));
+        names.push(name.to_string());
     }
     names.sort();
     let committed: Vec<String> = fixtures("server").into_iter().map(|(n, _)| n).collect();
