@@ -71,7 +71,7 @@ pub struct StudyRequest {
     /// A markdown file (the README) whose section between [`README_BEGIN`] and [`README_END`]
     /// is rewritten with `summary.md`.
     pub readme: Option<PathBuf>,
-    /// Where to ship the best seed of every Table 1 model ([`ship_best`]), before the tables.
+    /// Where `--ship` copies the best seed of every Table 1 model, before the tables.
     pub ship: Option<PathBuf>,
 }
 
