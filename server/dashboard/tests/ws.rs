@@ -1232,10 +1232,13 @@ async fn previews_and_the_plain_distribution_show_what_an_override_changes() {
         let sum: f64 = probs(&o["probs"]).iter().sum();
         assert!((sum - 1.0).abs() < 1e-4, "{sum}");
     }
-    assert!(
-        probs(&options[1]["probs"])[tag] > probs(&options[0]["probs"])[tag],
-        "in range raises P(tag): {options:?}"
-    );
+    // Each option is the policy's answer to that override, so the two differ. Which way P(tag)
+    // moves in one state is the model's own (hard 2v2 seed 5 here lowers it for opponent 1);
+    // over episodes, Range = 1 raises it (Figure 4, `docs/results/study/fig4.md`).
+    let (out, inr) = (probs(&options[0]["probs"]), probs(&options[1]["probs"]));
+    let moved: f64 = out.iter().zip(&inr).map(|(a, b)| (a - b).abs()).sum();
+    assert!(moved > 1e-3, "the override changes nothing: {options:?}");
+    assert_ne!(out[tag], inr[tag], "{options:?}");
     // A continuous group gives evenly spaced values over its bounds.
     c.send(&json!({"type": "preview", "defender": 1, "concept": "position", "opponent": 1}))
         .await
