@@ -17,7 +17,9 @@ FROM debian:bookworm-slim
 RUN useradd --system --create-home --home-dir /home/intervene intervene
 COPY --from=build /src/target/release/intervene /usr/local/bin/intervene
 COPY web /app/web
-COPY assets /app/assets
+# Only what `serve` reads: the page and the shipped models (8 MB; the study's runs and the
+# ablation checkpoints stay out, and out of the build context: .dockerignore).
+COPY assets/models /app/assets/models
 USER intervene
 EXPOSE 8080
 ENTRYPOINT ["intervene", "serve", "--host", "0.0.0.0", "--port", "8080", "--public", "--web", "/app/web", "--models", "/app/assets/models"]

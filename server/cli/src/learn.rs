@@ -5,16 +5,17 @@ use burn::tensor::Device;
 use indicatif::{ProgressBar, ProgressStyle};
 use intervene_policy::agent::Sampling;
 use intervene_policy::{load_policy, ModelConfig, Variant};
-use intervene_sim::stats::{fisher_exact, mcnemar_paired};
 use intervene_sim::Named;
 use intervene_sim::{
     Concept, GameConfig, ObservationFrame, OracleMode, Strategy, StrategyChoice, Teams,
 };
+use intervene_stats::paired_arms;
+use intervene_study::format::{concept_cells, concept_columns, model_label};
 use intervene_train::{
     evaluate, EvalReport, EvalSpec, MetricsLine, Observer, RunEnd, TrainConfig, UpdatePath,
 };
 use serde::Serialize;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 
@@ -210,19 +211,6 @@ pub fn train(req: TrainRequest) -> Result<()> {
     Ok(())
 }
 
-/// A policy folder from a path that names a policy, or a run (its `best/`, else its `latest/`).
-pub fn resolve_checkpoint(path: &Path) -> Result<PathBuf> {
-    for candidate in [path.to_path_buf(), path.join("best"), path.join("latest")] {
-        if candidate.join("model.json").exists() {
-            return Ok(candidate);
-        }
-    }
-    bail!(
-        "{} is not a checkpoint (no model.json in it, nor in its best/ or latest/)",
-        path.display()
-    )
-}
-
 /// What `intervene eval` was asked.
 pub struct EvalRequest {
     /// Checkpoints (one or two).
@@ -273,7 +261,7 @@ struct EvalOutput {
 pub fn eval(req: EvalRequest) -> Result<()> {
     let mut results = Vec::new();
     for path in &req.checkpoints {
-        let dir = resolve_checkpoint(path)?;
+        let dir = intervene_train::RunDir::new(path).policy_dir()?;
         let policy = load_policy(&dir, &req.device)?;
         let model = policy.config.clone();
         let teams = model.teams();
@@ -310,7 +298,7 @@ pub fn eval(req: EvalRequest) -> Result<()> {
         }
         let mcnemar_p_values = intervened
             .iter()
-            .map(|r| mcnemar_paired(&plain.wins, &r.wins))
+            .map(|r| paired_arms(&plain.wins, &r.wins).mcnemar_p)
             .collect();
         results.push(CheckpointResult {
             checkpoint: dir.display().to_string(),
@@ -320,18 +308,9 @@ pub fn eval(req: EvalRequest) -> Result<()> {
             mcnemar_p_values,
         });
     }
-    let fisher_p_value = if results.len() == 2 {
-        let w = |r: &EvalReport| {
-            (
-                r.win_rate.successes,
-                r.win_rate.trials - r.win_rate.successes,
-            )
-        };
-        let ((a, b), (c, d)) = (w(&results[0].plain), w(&results[1].plain));
-        Some(fisher_exact(a, b, c, d))
-    } else {
-        None
-    };
+    // Both checkpoints play the same episodes; Fisher's test compares their rates.
+    let fisher_p_value = (results.len() == 2)
+        .then(|| paired_arms(&results[0].plain.wins, &results[1].plain.wins).fisher_p);
     let out = EvalOutput {
         profile: req.game.profile.clone(),
         episodes: req.episodes,
@@ -349,48 +328,6 @@ pub fn eval(req: EvalRequest) -> Result<()> {
         std::fs::write(p, &md).with_context(|| format!("writing {}", p.display()))?;
     }
     Ok(())
-}
-
-/// How a model is named in evaluation tables and plots: "hard 2v2", or for an ablation its
-/// concepts and residual width, "custom 2v2 (range, target; residual 0)"; a model reading the
-/// world frame says so, "hard 2v2, world frame".
-pub(crate) fn model_label(model: &ModelConfig, teams: Teams) -> String {
-    let frame = match model.observation_frame {
-        ObservationFrame::Egocentric => String::new(),
-        other => format!(", {other} frame"),
-    };
-    if model.variant != "custom" {
-        return format!("{} {teams}{frame}", model.variant);
-    }
-    let concepts: Vec<&str> = model.concepts.iter().map(|c| c.name()).collect();
-    format!(
-        "custom {teams} ({}; residual {}){frame}",
-        concepts.join(", "),
-        model.residual
-    )
-}
-
-/// The table columns of every concept (`| Range | Strategy | ... |` without the leading bar) and
-/// their separator, from the simulator's list, so that a new concept gets its column.
-pub fn concept_columns() -> (String, String) {
-    let titles: Vec<&str> = Concept::all().iter().map(|c| c.title()).collect();
-    (
-        format!(" {} |", titles.join(" | ")),
-        "---|".repeat(titles.len()),
-    )
-}
-
-/// One row's concept cells (`{:.3}` or `-`), in [`concept_columns`]' order, without the leading
-/// bar.
-pub fn concept_cells(errors: &std::collections::BTreeMap<Concept, f64>) -> String {
-    Concept::all()
-        .iter()
-        .map(|c| {
-            errors
-                .get(c)
-                .map_or(" - |".to_string(), |e| format!(" {e:.3} |"))
-        })
-        .collect()
 }
 
 /// The win-rate columns by attacker strategy (`| vs left | ...`), without the leading bar.
@@ -462,23 +399,4 @@ fn markdown(out: &EvalOutput) -> String {
     }
     s.push_str("\nConcept errors are of the predicted concepts over defender steps, tagged agents' constants left out: 1 - accuracy for Range, Strategy, Target; mean squared error for Orientation (radians squared) and Position (scaled units squared). The corrective oracle (the paper's) replaces a group only where it is mispredicted (discrete: argmax differs; Orientation: error > pi/10; Position: error > 0.1); `groups corrected` is the fraction of watched groups it replaced. McNemar's exact test pairs each intervened arm with the plain one on the same episodes.\n");
     s
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn ablations_are_labelled_by_their_concepts() {
-        let teams = Teams::equal(2);
-        let hard = ModelConfig::variant(Variant::Hard, 28, 2);
-        assert_eq!(model_label(&hard, teams), "hard 2v2");
-        let ablation = ModelConfig::custom(&[Concept::Target, Concept::Range], 0, 28, 2);
-        assert_eq!(
-            model_label(&ablation, teams),
-            "custom 2v2 (range, target; residual 0)"
-        );
-        let world = hard.with_frame(ObservationFrame::World);
-        assert_eq!(model_label(&world, teams), "hard 2v2, world frame");
-    }
 }

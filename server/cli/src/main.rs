@@ -6,15 +6,12 @@ mod episodes;
 mod export;
 mod learn;
 mod record;
-mod study;
-mod study_effects;
-mod study_train;
-mod sweep;
 
 use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand};
 use intervene_sim::defenders::DefenderKind;
 use intervene_sim::{GameConfig, StrategyChoice, Teams};
+use intervene_study::{plan, sweep};
 use std::path::PathBuf;
 
 /// Intervene: watch, question and correct interpretable multi-agent policies (the tag game of
@@ -341,13 +338,29 @@ fn main() -> Result<()> {
             let device =
                 intervene_policy::device::by_name(&a.device).map_err(anyhow::Error::msg)?;
             if a.train {
-                let (ran, failed) = study_train::train_all(&study_train::TrainPlan {
-                    runs: a.runs.clone(),
-                    workers: a.workers,
-                    threads: a.threads,
-                    samples: a.samples,
-                    only: a.only,
-                })?;
+                // Ctrl-C or SIGTERM: no run starts after it, and every running one saves its
+                // checkpoint and exits (it resumes next time).
+                let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+                let flag = stop.clone();
+                ctrlc::set_handler(move || {
+                    eprintln!("\nstudy --train: stopping; every run saves its checkpoint first");
+                    flag.store(true, std::sync::atomic::Ordering::SeqCst);
+                })
+                .context("installing the Ctrl-C handler")?;
+                let (ran, failed) = plan::train_all(
+                    &plan::TrainPlan {
+                        runs: a.runs.clone(),
+                        workers: a.workers,
+                        threads: a.threads,
+                        samples: a.samples,
+                        only: a.only,
+                    },
+                    &stop,
+                )?;
+                if stop.load(std::sync::atomic::Ordering::SeqCst) {
+                    println!("study --train: stopped; run it again to resume");
+                    return Ok(());
+                }
                 if failed > 0 {
                     anyhow::bail!(
                         "{failed} of {ran} training runs failed (their logs are beside their folders in {}); run again to resume",
@@ -355,7 +368,7 @@ fn main() -> Result<()> {
                     );
                 }
             }
-            study::study(study::StudyRequest {
+            intervene_study::study(intervene_study::StudyRequest {
                 runs: a.runs,
                 out: a.out,
                 episodes: a.episodes,

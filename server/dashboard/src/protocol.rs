@@ -7,8 +7,8 @@
 //! Client messages are parsed strictly (unknown types and unknown fields are errors); every error
 //! is answered with an [`ServerMessage::Error`] and the session goes on.
 
-use intervene_sim::stats::Proportion;
 use intervene_sim::{Concept, ConceptError, ConceptSchema, ConceptValue, OracleMode, TagEvent};
+use intervene_stats::Proportion;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;

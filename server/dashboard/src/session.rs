@@ -17,9 +17,9 @@ use intervene_policy::agent::{AgentStep, PolicyAgent, Sampling};
 use intervene_policy::loss::ConceptErrors;
 use intervene_sim::config::MAX_SEVERITY;
 use intervene_sim::rng::{derive_seed, Rng};
-use intervene_sim::stats::{fisher_exact, mcnemar_paired, Proportion};
 use intervene_sim::Named;
 use intervene_sim::{Action, ConceptValue, Env, GameConfig, OracleMode, StrategyChoice};
+use intervene_stats::paired_arms;
 use std::sync::Arc;
 
 /// Limits a session enforces on requests.
@@ -832,20 +832,17 @@ impl BatchJob {
                 progress(done, total);
             }
         }
-        let n = self.episodes;
-        let wins = won
-            .each_ref()
-            .map(|w| w.iter().filter(|&&x| x).count() as u64);
+        let arms = paired_arms(&won[0], &won[1]);
         Some(BatchResult {
             episode: self.episode,
             model: self.model.name.clone(),
-            episodes: n,
+            episodes: self.episodes,
             seed: self.seed,
             intervention: self.overrides.describe(),
-            intervened: Proportion::wilson(wins[0], n),
-            predicted: Proportion::wilson(wins[1], n),
-            fisher_p: fisher_exact(wins[0], n - wins[0], wins[1], n - wins[1]),
-            mcnemar_p: mcnemar_paired(&won[0], &won[1]),
+            intervened: arms.first,
+            predicted: arms.second,
+            fisher_p: arms.fisher_p,
+            mcnemar_p: arms.mcnemar_p,
         })
     }
 }

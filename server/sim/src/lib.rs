@@ -7,7 +7,6 @@
 //! - [`Env`]: one episode; [`BatchEnv`]: many, stepped together with automatic reset;
 //! - [`ConceptSchema`] and [`ConceptValues`]: the oracle's concepts and their one layout;
 //! - [`defenders`]: reference defender policies (`noop`, `random`, `spin-tag`, `heuristic`);
-//! - [`stats`]: win rates with confidence intervals.
 
 #![warn(missing_docs)]
 
@@ -19,7 +18,6 @@ pub mod defenders;
 pub mod env;
 pub mod named;
 pub mod rng;
-pub mod stats;
 pub mod types;
 
 pub use batch::BatchEnv;

@@ -8,10 +8,10 @@ use intervene_policy::agent::{play_episodes, Budget, Oracle, Sampling};
 use intervene_policy::loss::ConceptErrors;
 use intervene_policy::ConceptPolicy;
 use intervene_sim::rng::derive_seed;
-use intervene_sim::stats::Proportion;
 use intervene_sim::{
     Concept, Env, GameConfig, OracleMode, OracleTolerance, Strategy, StrategyChoice, Teams,
 };
+use intervene_stats::Proportion;
 use serde::Serialize;
 use std::collections::BTreeMap;
 

@@ -2,24 +2,28 @@
 //! learning curves; resume; the best checkpoint by evaluation win rate (the paper kept the best
 //! checkpoint, appendix B); a clean stop on request (Ctrl-C) that saves first.
 //!
-//! Run folder:
+//! Run folder ([`RunDir`] owns its layout):
 //! - `config.json`: the [`TrainConfig`];
 //! - `metrics.jsonl`: one [`crate::metrics::IterationMetrics`] per iteration (plus `eval_win_rate` when evaluated);
 //! - `latest/`: policy (`model.json`, `weights.bpk`), `optimizer.bpk`, `state.json` (iteration,
 //!   steps, ValueNorm, best win rate), replaced atomically;
 //! - `best/`: the policy with the best evaluation win rate, and its `eval.json`;
-//! - `curves.svg`, `curves.png`: the learning curves, rewritten at every checkpoint and at the end.
+//! - `curves.svg`, `curves.png`: the learning curves, rewritten at every checkpoint and at the end;
+//! - `done`: written when the run reaches its total steps (and taken back when a resumption asks
+//!   for more).
 
 use crate::config::{TrainConfig, UpdatePath};
+use crate::curves::learning_curves;
 use crate::eval::{evaluate, EvalSpec};
 pub use crate::metrics::{read_metrics, MetricsLine};
-use crate::plot::{learning_curves, write_figure};
 use crate::ppo::Ppo;
+use crate::run_dir::RunDir;
 use crate::valuenorm::ValueNorm;
 use anyhow::{bail, Context, Result};
 use burn::optim::record::OptimizerRecord;
 use burn::optim::AdamConfig;
 use burn::tensor::Device;
+use intervene_plot::write_figure;
 use intervene_policy::agent::Sampling;
 use intervene_policy::{load_policy, save_policy, ConceptPolicy};
 use intervene_sim::StrategyChoice;
@@ -80,6 +84,7 @@ pub fn train(
     stop: &AtomicBool,
     observer: &mut dyn Observer,
 ) -> Result<RunEnd> {
+    let run = RunDir::new(dir);
     let (mut ppo, mut best) = match start {
         Start::Resume {
             total_steps,
@@ -87,15 +92,12 @@ pub fn train(
             update_threads,
         } => load_run(dir, total_steps, update, update_threads, device)?,
         Start::New(config) => {
-            if dir.join("latest").exists() {
+            if run.latest().exists() {
                 bail!("{} already holds a run; pass --resume to continue it, or choose another folder", dir.display());
             }
             std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-            std::fs::write(
-                dir.join("config.json"),
-                serde_json::to_string_pretty(&config)?,
-            )?;
-            std::fs::write(dir.join("metrics.jsonl"), "")?;
+            std::fs::write(run.config_path(), serde_json::to_string_pretty(&config)?)?;
+            std::fs::write(run.metrics_path(), "")?;
             device.seed(config.seed);
             let policy = ConceptPolicy::init(config.model.clone(), device);
             (Ppo::new(config, policy, device, None)?, None)
@@ -104,7 +106,11 @@ pub fn train(
     let mut metrics_file = std::fs::OpenOptions::new()
         .append(true)
         .create(true)
-        .open(dir.join("metrics.jsonl"))?;
+        .open(run.metrics_path())?;
+    if ppo.global_step < ppo.config.total_steps {
+        // A finished run resumed to a larger total is not finished any more.
+        run.clear_done()?;
+    }
     loop {
         if ppo.global_step >= ppo.config.total_steps {
             // Every finished run leaves a best checkpoint: evaluate the last policy unless this
@@ -115,6 +121,7 @@ pub fn train(
             }
             save_checkpoint(dir, &ppo, best)?;
             write_curves(dir)?;
+            run.mark_done()?;
             return Ok(RunEnd::Finished);
         }
         if stop.load(Ordering::SeqCst) {
@@ -152,7 +159,7 @@ fn select_best(dir: &Path, ppo: &Ppo, best: &mut Option<f64>, device: &Device) -
     let rate = report.win_rate.rate;
     if best.is_none_or(|b| rate > b) {
         *best = Some(rate);
-        let best_dir = dir.join("best");
+        let best_dir = RunDir::new(dir).best();
         save_policy(&best_dir, &ppo.policy)?;
         std::fs::write(
             best_dir.join("eval.json"),
@@ -180,7 +187,8 @@ fn selection_spec(cfg: &TrainConfig) -> Result<EvalSpec> {
 }
 
 fn save_checkpoint(dir: &Path, ppo: &Ppo, best: Option<f64>) -> Result<()> {
-    let tmp = dir.join("latest.tmp");
+    let run = RunDir::new(dir);
+    let tmp = run.latest_tmp();
     let _ = std::fs::remove_dir_all(&tmp);
     save_policy(&tmp, &ppo.policy)?;
     ppo.optim
@@ -198,7 +206,7 @@ fn save_checkpoint(dir: &Path, ppo: &Ppo, best: Option<f64>) -> Result<()> {
         serde_json::to_string_pretty(&state)?,
     )?;
     // Swap in: latest -> latest.old, latest.tmp -> latest; a crash in between leaves latest.old.
-    let (latest, old) = (dir.join("latest"), dir.join("latest.old"));
+    let (latest, old) = (run.latest(), run.latest_old());
     let _ = std::fs::remove_dir_all(&old);
     if latest.exists() {
         std::fs::rename(&latest, &old)?;
@@ -210,16 +218,12 @@ fn save_checkpoint(dir: &Path, ppo: &Ppo, best: Option<f64>) -> Result<()> {
 
 /// The checkpoint folder to resume from.
 fn latest_dir(dir: &Path) -> Result<PathBuf> {
-    for name in ["latest", "latest.old"] {
-        let p = dir.join(name);
-        if p.join("state.json").exists() {
-            return Ok(p);
-        }
-    }
-    bail!(
-        "{} holds no checkpoint to resume (no latest/state.json)",
-        dir.display()
-    )
+    RunDir::new(dir).checkpoint().with_context(|| {
+        format!(
+            "{} holds no checkpoint to resume (no latest/state.json)",
+            dir.display()
+        )
+    })
 }
 
 fn load_run(
@@ -229,10 +233,7 @@ fn load_run(
     update_threads: Option<usize>,
     device: &Device,
 ) -> Result<(Ppo, Option<f64>)> {
-    let text = std::fs::read_to_string(dir.join("config.json"))
-        .with_context(|| format!("reading {}/config.json", dir.display()))?;
-    let mut config: TrainConfig = serde_json::from_str(&text)
-        .with_context(|| format!("parsing {}/config.json", dir.display()))?;
+    let mut config: TrainConfig = RunDir::new(dir).read_config()?;
     if let Some(t) = total_steps {
         config.total_steps = t;
     }
@@ -259,7 +260,7 @@ fn load_run(
         .with_epsilon(config.adam_eps)
         .init()
         .load_record(record);
-    truncate_metrics(&dir.join("metrics.jsonl"), state.iteration)?;
+    truncate_metrics(&RunDir::new(dir).metrics_path(), state.iteration)?;
     let ppo = Ppo::new(
         config,
         policy,
@@ -282,7 +283,8 @@ fn truncate_metrics(path: &Path, iteration: u64) -> Result<()> {
 }
 
 fn write_curves(dir: &Path) -> Result<()> {
-    let lines = read_metrics(&dir.join("metrics.jsonl"))?;
-    write_figure(&dir.join("curves"), &learning_curves(&lines), 2)?;
+    let run = RunDir::new(dir);
+    let lines = read_metrics(&run.metrics_path())?;
+    write_figure(&run.curves_stem(), &learning_curves(&lines), 2)?;
     Ok(())
 }

@@ -9,12 +9,12 @@
 use anyhow::{bail, Context, Result};
 use burn::tensor::Device;
 use indicatif::{ProgressBar, ProgressStyle};
+use intervene_plot::{write_figure, Chart, Series};
 use intervene_policy::agent::Sampling;
 use intervene_policy::{load_policy, ConceptPolicy};
 use intervene_sim::config::MAX_SEVERITY;
-use intervene_sim::stats::{mcnemar_paired, Proportion};
 use intervene_sim::{Concept, GameConfig, OracleMode, StrategyChoice, Teams};
-use intervene_train::plot::{write_figure, Chart, Series};
+use intervene_stats::{paired_arms, Proportion};
 use intervene_train::{evaluate, EvalReport, EvalSpec};
 use serde::Serialize;
 use std::fmt::Write as _;
@@ -70,50 +70,50 @@ pub fn parse_severities(text: &str) -> Result<Vec<f32>> {
 }
 
 /// One model's place in the sweep.
-struct SweepModel {
-    checkpoint: String,
-    label: String,
-    teams: Teams,
-    policy: ConceptPolicy,
+pub struct SweepModel {
+    pub checkpoint: String,
+    pub label: String,
+    pub teams: Teams,
+    pub policy: ConceptPolicy,
 }
 
 /// One evaluation to run: a model at a severity, plain or with the oracle.
 #[derive(Clone, Copy)]
-struct Job {
-    model: usize,
-    severity: usize,
-    intervened: bool,
+pub struct Job {
+    pub model: usize,
+    pub severity: usize,
+    pub intervened: bool,
 }
 
 #[derive(Serialize)]
-struct SweepPoint {
-    severity: f32,
-    profile: String,
-    plain: EvalReport,
-    intervened: Option<EvalReport>,
+pub struct SweepPoint {
+    pub severity: f32,
+    pub profile: String,
+    pub plain: EvalReport,
+    pub intervened: Option<EvalReport>,
     /// McNemar's exact test, plain against intervened on the same episodes.
-    mcnemar_p_value: Option<f64>,
+    pub mcnemar_p_value: Option<f64>,
 }
 
 #[derive(Serialize)]
-struct ModelSweep {
-    checkpoint: String,
-    model: String,
-    concepts: Vec<Concept>,
-    points: Vec<SweepPoint>,
+pub struct ModelSweep {
+    pub checkpoint: String,
+    pub model: String,
+    pub concepts: Vec<Concept>,
+    pub points: Vec<SweepPoint>,
 }
 
 #[derive(Serialize)]
-struct SweepOutput {
+pub struct SweepOutput {
     /// What each severity means.
-    rules: &'static str,
-    strategy: String,
-    episodes: u64,
-    seed: u64,
-    sampling: &'static str,
-    oracle_mode: OracleMode,
-    severities: Vec<f32>,
-    models: Vec<ModelSweep>,
+    pub rules: &'static str,
+    pub strategy: String,
+    pub episodes: u64,
+    pub seed: u64,
+    pub sampling: &'static str,
+    pub oracle_mode: OracleMode,
+    pub severities: Vec<f32>,
+    pub models: Vec<ModelSweep>,
 }
 
 /// Runs the sweep and writes its outputs.
@@ -129,13 +129,13 @@ pub fn sweep(req: SweepRequest) -> Result<()> {
     }
     let mut models = Vec::new();
     for path in &req.checkpoints {
-        let dir = crate::learn::resolve_checkpoint(path)?;
+        let dir = intervene_train::RunDir::new(path).policy_dir()?;
         let policy =
             load_policy(&dir, &req.device).with_context(|| format!("loading {}", dir.display()))?;
         let teams = policy.config.teams();
         models.push(SweepModel {
             checkpoint: dir.display().to_string(),
-            label: crate::learn::model_label(&policy.config, teams),
+            label: crate::format::model_label(&policy.config, teams),
             teams,
             policy,
         });
@@ -187,7 +187,7 @@ pub fn sweep(req: SweepRequest) -> Result<()> {
             let plain = plain.expect("every cell has a plain run");
             let mcnemar_p_value = intervened
                 .as_ref()
-                .map(|iv: &EvalReport| mcnemar_paired(&plain.wins, &iv.wins));
+                .map(|iv: &EvalReport| paired_arms(&plain.wins, &iv.wins).mcnemar_p);
             points.push(SweepPoint {
                 severity,
                 profile: GameConfig::sim().with_severity(severity).profile,
@@ -310,7 +310,7 @@ fn markdown(out: &SweepOutput) -> String {
             OracleMode::Overwrite => "every group set to the truth at every step",
         }
     );
-    let (concepts, concept_sep) = crate::learn::concept_columns();
+    let (concepts, concept_sep) = crate::format::concept_columns();
     let _ = writeln!(
         s,
         "| model | severity | profile | plain win rate [95% CI] | intervened win rate [95% CI] | groups corrected | McNemar p |{concepts}\n|---|---|---|---|---|---|---|{concept_sep}"
@@ -331,7 +331,7 @@ fn markdown(out: &SweepOutput) -> String {
                     .as_ref()
                     .map_or("-".into(), |r| format!("{:.3}", r.oracle_rate)),
                 p.mcnemar_p_value.map_or("-".into(), |v| format!("{v:.4}")),
-                crate::learn::concept_cells(&p.plain.concept_errors),
+                crate::format::concept_cells(&p.plain.concept_errors),
             );
         }
     }

@@ -1,4 +1,7 @@
-//! Statistics of episode outcomes: win rates with Wilson score intervals.
+//! Statistics of one checkpoint's episodes: win rates with Wilson score intervals, Fisher's and
+//! McNemar's exact tests, and the paired comparison of two arms played on the same episodes.
+//! These describe a checkpoint (its episodes are the trials); comparing models takes seeds as the
+//! unit ([`crate::seeds`]).
 
 /// A proportion with its 95% Wilson score interval.
 #[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
@@ -192,5 +195,57 @@ mod holm_tests {
         }
         assert_eq!(holm(&[0.9, 0.8]), vec![1.0, 1.0]);
         assert!(holm(&[]).is_empty());
+    }
+}
+
+/// Two arms played on the same episodes (the same seeds, one episode each): each arm's win rate
+/// and the tests between them.
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct PairedArms {
+    /// The first arm's win rate.
+    pub first: Proportion,
+    /// The second arm's win rate.
+    pub second: Proportion,
+    /// Fisher's exact test of the two rates, as if the arms were independent.
+    pub fisher_p: f64,
+    /// McNemar's exact test on the paired episodes: the test that uses the pairing.
+    pub mcnemar_p: f64,
+}
+
+/// Compares two arms' per-episode wins over the same episodes (the one paired comparison that
+/// `eval`, the severity sweep, the study and the dashboard's batch use).
+///
+/// # Panics
+/// If the arms have different lengths.
+pub fn paired_arms(first: &[bool], second: &[bool]) -> PairedArms {
+    assert_eq!(
+        first.len(),
+        second.len(),
+        "paired arms play the same episodes"
+    );
+    let n = first.len() as u64;
+    let wins = |w: &[bool]| w.iter().filter(|&&x| x).count() as u64;
+    let (a, c) = (wins(first), wins(second));
+    PairedArms {
+        first: Proportion::wilson(a, n),
+        second: Proportion::wilson(c, n),
+        fisher_p: fisher_exact(a, n - a, c, n - c),
+        mcnemar_p: mcnemar_paired(first, second),
+    }
+}
+
+#[cfg(test)]
+mod paired_tests {
+    use super::*;
+
+    #[test]
+    fn paired_arms_count_wins_and_test_both_ways() {
+        let first = [true, true, true, false, true];
+        let second = [false, true, false, false, false];
+        let c = paired_arms(&first, &second);
+        assert_eq!((c.first.successes, c.second.successes), (4, 1));
+        assert_eq!(c.fisher_p, fisher_exact(4, 1, 1, 4));
+        assert_eq!(c.mcnemar_p, mcnemar_exact(3, 0));
     }
 }

@@ -1,0 +1,151 @@
+//! Figure 3 (paper Section 6): learning curves over seeds (`fig3-<teams>.svg` / `.png`), steps
+//! to a win rate of 0.8 and the spread of final win rates (`fig3.md`).
+
+use crate::format::{mean_std, plural, rate_spread, spread, steps_k, steps_to};
+use crate::runs::{variant_order, Run};
+use crate::StudyRequest;
+use anyhow::Result;
+use intervene_plot::{write_figure, Chart, Series};
+use intervene_train::run::read_metrics;
+use std::collections::BTreeMap;
+use std::fmt::Write;
+
+/// Learning curves over seeds, steps to 0.8 and the spread of final win rates; returns the claims
+/// lines on sample efficiency (hard against base and soft, by the mean curve's steps to 0.8).
+pub(crate) fn write_figure3(req: &StudyRequest, runs: &[Run]) -> Result<Vec<String>> {
+    let mut md = String::from(
+        "# Figure 3: learning over seeds\n\nThe evaluation win rate during training (each run's own evaluations, 100 episodes each by default), against environment steps. Steps to 0.8: the first evaluation at which the mean over seeds reaches 0.8, and per seed (mean (std) over the seeds that reach it). Final: the last evaluation's win rate, mean (std, min, max) over seeds.\n\n| teams | model | seeds | steps to 0.8 (mean curve) | steps to 0.8 per seed, mean (std) [reached] | final win rate, mean (std) [min, max] |\n|---|---|---|---|---|---|\n",
+    );
+    let mut by_teams: BTreeMap<&str, BTreeMap<&str, Vec<&Run>>> = BTreeMap::new();
+    for r in runs {
+        by_teams
+            .entry(&r.teams)
+            .or_default()
+            .entry(&r.variant)
+            .or_default()
+            .push(r);
+    }
+    let mut claims = Vec::new();
+    for (teams, variants) in by_teams {
+        let mut series = Vec::new();
+        // Per model: the mean curve's steps to 0.8 (None: not reached) and its seeds.
+        let mut reach: BTreeMap<&str, (Option<f64>, usize)> = BTreeMap::new();
+        let mut ordered: Vec<(&str, Vec<&Run>)> = variants.into_iter().collect();
+        ordered.sort_by_key(|(v, _)| variant_order(v));
+        for (variant, seeds) in ordered {
+            // Each seed's evaluations as (env steps, win rate), by evaluation index.
+            let mut curves: Vec<Vec<(f64, f64)>> = Vec::new();
+            for run in &seeds {
+                let path = run.dir.join("metrics.jsonl");
+                if !path.exists() {
+                    continue;
+                }
+                let lines = read_metrics(&path)?;
+                let per_defender = teams
+                    .parse::<intervene_sim::Teams>()
+                    .map_or(1, |t| t.defenders) as f64;
+                curves.push(
+                    lines
+                        .iter()
+                        .filter_map(|l| {
+                            let x = if l.metrics.env_steps > 0 {
+                                l.metrics.env_steps as f64
+                            } else {
+                                l.metrics.global_step as f64 / per_defender
+                            };
+                            l.eval_win_rate.map(|w| (x, w))
+                        })
+                        .collect(),
+                );
+            }
+            if curves.is_empty() {
+                continue;
+            }
+            let len = curves.iter().map(Vec::len).min().unwrap_or(0);
+            let mut points = Vec::new();
+            let mut band = Vec::new();
+            for i in 0..len {
+                let x = curves.iter().map(|c| c[i].0).sum::<f64>() / curves.len() as f64;
+                let ys: Vec<f64> = curves.iter().map(|c| c[i].1).collect();
+                let mean = ys.iter().sum::<f64>() / ys.len() as f64;
+                let lo = ys.iter().copied().fold(f64::INFINITY, f64::min);
+                let hi = ys.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+                points.push((x, mean));
+                band.push((x, lo, hi));
+            }
+            let to_08 = points.iter().find(|p| p.1 >= 0.8).map(|p| p.0);
+            let per_seed: Vec<f64> = curves
+                .iter()
+                .filter_map(|c| c.iter().find(|p| p.1 >= 0.8).map(|p| p.0))
+                .collect();
+            let (ps_mean, ps_std) = mean_std(&per_seed);
+            let finals: Vec<f64> = curves
+                .iter()
+                .filter_map(|c| c.last().map(|p| p.1))
+                .collect();
+            let (f_mean, f_std) = mean_std(&finals);
+            let f_min = finals.iter().copied().fold(f64::INFINITY, f64::min);
+            let f_max = finals.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            reach.insert(variant, (to_08, curves.len()));
+            let _ = writeln!(
+                md,
+                "| {teams} | {variant} | {} | {} | {} [{} of {}] | {f_mean:.3} ({}) [{f_min:.2}, {f_max:.2}] |",
+                curves.len(),
+                steps_to(to_08),
+                if per_seed.is_empty() {
+                    "-".into()
+                } else {
+                    format!(
+                        "{} ({})",
+                        steps_k(ps_mean),
+                        spread(ps_std, per_seed.len(), steps_k)
+                    )
+                },
+                per_seed.len(),
+                curves.len(),
+                rate_spread(f_std, finals.len()),
+            );
+            series.push(Series {
+                name: format!(
+                    "{variant} ({} {})",
+                    curves.len(),
+                    plural(curves.len(), "seed")
+                ),
+                points,
+                band,
+            });
+        }
+        for other in ["base", "soft"] {
+            let (Some(&(hard, n)), Some(&(theirs, m))) = (reach.get("hard"), reach.get(other))
+            else {
+                continue;
+            };
+            let verdict = match (hard, theirs) {
+                (Some(h), Some(o)) if h < o => "reproduced (descriptive)",
+                (Some(_), None) => "reproduced (descriptive)",
+                (None, None) => "neither reaches 0.8",
+                _ => "not reproduced (descriptive)",
+            };
+            claims.push(format!(
+                "| hard learns faster than {other} | {teams} `sim` | environment steps until the mean evaluation curve reaches 0.8: hard {} ({n} {}), {other} {} ({m} {}) | {verdict} |",
+                steps_to(hard),
+                plural(n, "seed"),
+                steps_to(theirs),
+                plural(m, "seed"),
+            ));
+        }
+        if series.is_empty() {
+            continue;
+        }
+        let chart = Chart {
+            title: format!("{teams}: evaluation win rate during training"),
+            x_label: "environment steps".into(),
+            y_label: "defender win rate (mean, band: min to max over seeds)".into(),
+            series,
+            y_range: Some((0.0, 1.0)),
+        };
+        write_figure(&req.out.join(format!("fig3-{teams}")), &[chart], 1)?;
+    }
+    std::fs::write(req.out.join("fig3.md"), md)?;
+    Ok(claims)
+}
