@@ -745,23 +745,38 @@ fn study_writes_table1_and_figure3_from_runs_over_seeds() {
         "| hard | 2 |",
         "| soft | 1 |",
         "| base | 1 |",
-        "hard vs base, seeds pooled (Fisher)",
-        "hard vs soft, seeds pooled (Fisher)",
-        "hard intervened vs plain (McNemar, pooled)",
-        "Holm",
+        "IQM [95% CI]",
+        "Each checkpoint (one seed; McNemar",
     ] {
         assert!(table.contains(want), "table1.md lacks {want}:\n{table}");
     }
+    // Nothing pools episodes over seeds to compare models.
+    assert!(!table.contains("pooled"), "{table}");
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("table1.json")).unwrap()).unwrap();
-    let tests = json["tests"].as_array().unwrap();
-    assert!(tests.iter().all(|t| {
-        let (p, h) = (
-            t["p_value"].as_f64().unwrap(),
-            t["holm_p_value"].as_f64().unwrap(),
-        );
-        (0.0..=1.0).contains(&p) && h >= p && h <= 1.0
-    }));
+    // Every seed's figures are there, and each checkpoint's McNemar p is a probability.
+    let rows = json["rows"].as_array().unwrap();
+    let hard = rows
+        .iter()
+        .find(|r| r["variant"] == "hard" && r["teams"] == "2v2" && r["profile"] == "sim")
+        .unwrap();
+    assert_eq!(hard["seeds"].as_array().unwrap().len(), 2);
+    assert!(rows
+        .iter()
+        .flat_map(|r| r["seeds"].as_array().unwrap())
+        .all(|s| {
+            s["mcnemar_p"].is_null() || (0.0..=1.0).contains(&s["mcnemar_p"].as_f64().unwrap())
+        }));
+    // One seed an arm gives no seed-level comparison.
+    assert!(json["comparisons"].as_array().unwrap().is_empty(), "{json}");
+    let cell = json["cells"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|c| c["variant"] == "hard" && c["teams"] == "2v2" && c["profile"] == "sim")
+        .unwrap();
+    let mean = &cell["plain"]["mean"];
+    assert!(mean["low"].as_f64().unwrap() <= mean["value"].as_f64().unwrap());
     let fig = std::fs::read_to_string(out.join("fig3.md")).unwrap();
     assert!(fig.contains("| 2v2 | hard | 2 |") && fig.contains("| 2v2 | base | 1 |"));
     let one_seed = line_of(&fig, "| 2v2 | base | 1 |");
@@ -780,7 +795,7 @@ fn study_writes_table1_and_figure3_from_runs_over_seeds() {
         "| base holds up better than plain hard under the shift | 2v2 `real` |",
         "| hard beats soft | 2v2 `real` |",
         "| hard learns faster than base | 2v2 `sim` |",
-        "| intervention helps more under the shift | 2v2 |",
+        "| intervention helps more under the shift | 2v2 hard |",
         "| under the shift the oracle lifts hard more than soft | 2v2 `real` |",
         "| dropping Orientation and Position hurts most | 2v2 `sim` |",
     ] {
@@ -791,15 +806,29 @@ fn study_writes_table1_and_figure3_from_runs_over_seeds() {
         !claims.contains("| hard beats base | 2v2 `real` |"),
         "{claims}"
     );
-    // "Hurts most" is tested against the next lowest ablation.
+    // "Hurts most" is tested against the lower of the other two ablations.
     let ablation_claim = claims
         .lines()
         .find(|l| l.starts_with("| dropping Orientation and Position hurts most | 2v2 `sim` |"))
         .unwrap();
     assert!(
-        ablation_claim.contains("vs next lowest"),
+        ablation_claim.contains("(the lower of the others)"),
         "{ablation_claim}"
     );
+    // A claim with one seed in an arm is untestable, never reproduced.
+    let hard_base = claims
+        .lines()
+        .find(|l| l.starts_with("| hard beats base | 2v2 `sim` |"))
+        .unwrap();
+    assert!(hard_base.contains("untestable"), "{hard_base}");
+    let claims_json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("claims.json")).unwrap()).unwrap();
+    for c in claims_json["claims"].as_array().unwrap() {
+        let n = |arm: &str| c[arm]["values"].as_array().unwrap().len();
+        if n("x") < 2 || n("y") < 2 {
+            assert_eq!(c["verdict"], "untestable", "{c}");
+        }
+    }
     // The paper's concept ablations are in simulation only.
     assert!(
         !claims.contains("| dropping Orientation and Position hurts most | 2v2 `real` |"),
@@ -876,6 +905,95 @@ fn study_train_runs_the_plan_resumably_then_writes_the_tables() {
     );
     let o = run(&["--workers", "0"]);
     assert!(!o.status.success());
+}
+
+#[test]
+fn study_train_stopped_by_sigterm_saves_every_running_run_and_resumes_them() {
+    let root = scratch("study-train-stop");
+    let out = scratch("study-train-stop-out");
+    let _ = std::fs::remove_dir_all(&root);
+    let args = |samples: &str| {
+        [
+            "study",
+            "--train",
+            "--runs",
+            root.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--only",
+            "2v2/hard/seed-1",
+            "--only",
+            "2v2/soft/seed-1",
+            "--samples",
+            samples,
+            "-n",
+            "4",
+        ]
+        .map(String::from)
+    };
+    let mut coordinator = Command::new(env!("CARGO_BIN_EXE_intervene"))
+        .args(args("2000000"))
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("the binary runs");
+    let runs = ["hard", "soft"].map(|m| root.join("2v2").join(m).join("seed-1"));
+    // Wait until both runs are training (an iteration in their metrics) and the pid file names
+    // the coordinator.
+    let started = std::time::Instant::now();
+    let trained = |dir: &PathBuf| {
+        std::fs::read_to_string(dir.join("metrics.jsonl")).is_ok_and(|m| m.lines().count() >= 1)
+    };
+    while !runs.iter().all(trained) {
+        assert!(started.elapsed().as_secs() < 120, "the runs never started");
+        std::thread::sleep(std::time::Duration::from_millis(200));
+    }
+    let pid = std::fs::read_to_string(root.join("study-train.pid")).unwrap();
+    assert_eq!(pid.trim(), coordinator.id().to_string());
+    let kill = Command::new("kill")
+        .args(["-TERM", pid.trim()])
+        .status()
+        .unwrap();
+    assert!(kill.success());
+    let o = coordinator.wait_with_output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(
+        stdout(&o).contains("stopped; run it again to resume"),
+        "{}",
+        stdout(&o)
+    );
+    assert!(
+        !root.join("study-train.pid").exists(),
+        "the pid file is removed"
+    );
+    // Every run saved a whole checkpoint, is not done, and no trainer goes on writing.
+    let steps = |dir: &PathBuf| -> u64 {
+        let state = std::fs::read_to_string(dir.join("latest/state.json")).unwrap();
+        serde_json::from_str::<serde_json::Value>(&state).unwrap()["global_step"]
+            .as_u64()
+            .unwrap()
+    };
+    let saved: Vec<u64> = runs.iter().map(steps).collect();
+    for (dir, s) in runs.iter().zip(&saved) {
+        assert!(*s > 0 && !dir.join("done").exists(), "{}", dir.display());
+        assert!(!dir.join("latest.tmp").exists());
+    }
+    std::thread::sleep(std::time::Duration::from_secs(2));
+    assert_eq!(
+        runs.iter().map(steps).collect::<Vec<_>>(),
+        saved,
+        "nothing trains after the stop"
+    );
+    // Run again with a total the checkpoints already reached: both resume, finish and are done.
+    let target = saved.iter().max().unwrap().to_string();
+    let a = args(&target);
+    let o = intervene(&a.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(o.status.success(), "{}", stderr(&o));
+    for dir in &runs {
+        assert!(dir.join("done").exists(), "{} is done", dir.display());
+        let log = std::fs::read_to_string(dir.parent().unwrap().join("seed-1.log")).unwrap();
+        assert!(log.contains("checkpoint saved"), "{log}");
+    }
 }
 
 #[test]

@@ -250,11 +250,14 @@ pub fn welch(x: &[f64], y: &[f64]) -> TestResult {
             p: f64::NAN,
         };
     }
-    if se2 == 0.0 {
+    // No spread: a standard error that is rounding next to the difference.
+    if se2.sqrt() <= 1e-9 * diff.abs().max(1e-12) {
+        // No spread in either arm: equal means differ by nothing; unequal ones leave the test
+        // undefined (NaN), not certain.
         return TestResult {
-            statistic: if diff == 0.0 { 0.0 } else { f64::INFINITY },
+            statistic: if diff == 0.0 { 0.0 } else { f64::NAN },
             df: None,
-            p: if diff == 0.0 { 1.0 } else { 0.0 },
+            p: if diff == 0.0 { 1.0 } else { f64::NAN },
         };
     }
     let t = diff / se2.sqrt();
@@ -278,11 +281,13 @@ pub fn one_sample_t(d: &[f64]) -> TestResult {
     }
     let m = mean(d);
     let se = (variance(d) / n).sqrt();
-    if se == 0.0 {
+    if se <= 1e-9 * m.abs().max(1e-12) {
+        // Every difference the same: none at all is no difference; a constant nonzero one leaves
+        // the test undefined (NaN).
         return TestResult {
-            statistic: if m == 0.0 { 0.0 } else { f64::INFINITY },
+            statistic: if m == 0.0 { 0.0 } else { f64::NAN },
             df: Some(n - 1.0),
-            p: if m == 0.0 { 1.0 } else { 0.0 },
+            p: if m == 0.0 { 1.0 } else { f64::NAN },
         };
     }
     let t = m / se;
@@ -443,6 +448,15 @@ pub fn probability_of_improvement(x: &[f64], y: &[f64]) -> f64 {
     u / (x.len() * y.len()) as f64
 }
 
+/// The smallest two-sided p a permutation test over labels can give with arms of `n_x` and `n_y`:
+/// one relabelling of C(n_x + n_y, n_x) is the observed one, and with equal arms its mirror is as
+/// extreme (so 2 / C(6, 3) = 0.10 for 3 seeds an arm).
+pub fn permutation_floor(n_x: usize, n_y: usize) -> f64 {
+    let total = choose((n_x + n_y) as u64, n_x as u64);
+    let extreme = if n_x == n_y { 2.0 } else { 1.0 };
+    (extreme / total).min(1.0)
+}
+
 /// Two independent arms over their seeds (see [`Comparison`]); `seed` seeds the resampling.
 pub fn compare(x: &[f64], y: &[f64], seed: u64) -> Comparison {
     let (permutation, permutation_exact) = permutation(x, y, seed);
@@ -453,7 +467,7 @@ pub fn compare(x: &[f64], y: &[f64], seed: u64) -> Comparison {
         welch: welch(x, y),
         permutation,
         permutation_exact,
-        permutation_floor: (2.0 / choose((x.len() + y.len()) as u64, x.len() as u64)).min(1.0),
+        permutation_floor: permutation_floor(x.len(), y.len()),
         improvement: bootstrap(
             &[x, y],
             |g| probability_of_improvement(&g[0], &g[1]),
@@ -624,9 +638,11 @@ mod tests {
         close(w.statistic, -0.243_629, 1e-5);
         close(w.df.unwrap(), 6.138_785, 1e-5);
         close(w.p, 0.815_456, 1e-5);
-        // Equal arms without spread: no difference. Unequal ones: certain.
+        // Equal arms without spread: no difference. Unequal ones: undefined, not certain.
         assert_eq!(welch(&[1.0, 1.0], &[1.0, 1.0]).p, 1.0);
-        assert_eq!(welch(&[1.0, 1.0], &[0.0, 0.0]).p, 0.0);
+        assert!(welch(&[1.0, 1.0], &[0.0, 0.0]).p.is_nan());
+        assert!(one_sample_t(&[0.2, 0.2, 0.2]).p.is_nan());
+        assert_eq!(one_sample_t(&[0.0, 0.0]).p, 1.0);
     }
 
     #[test]
@@ -638,6 +654,10 @@ mod tests {
         close(t.p, 0.1, 1e-12);
         let c = compare(&[3.0, 4.0, 5.0], &[0.0, 1.0, 2.0], 1);
         close(c.permutation_floor, 0.1, 1e-12);
+        // 2 against 1: three relabellings, no mirror.
+        close(permutation_floor(2, 1), 1.0 / 3.0, 1e-12);
+        let (t, _) = permutation(&[1.0, 2.0], &[5.0], 1);
+        close(t.p, 1.0 / 3.0, 1e-12);
         close(c.improvement.value, 1.0, 1e-12);
         // Identical arms: every relabelling is as extreme.
         let (t, _) = permutation(&[1.0, 2.0], &[1.0, 2.0], 1);

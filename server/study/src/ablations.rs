@@ -2,36 +2,32 @@
 //! ablation (`table3-interventions.md`), and the observation-frame ablation (`frame.md`).
 
 use crate::evaluate::{eval_spec, Row};
-use crate::format::{mean_std, p_cell, p_phrase, plural, rate_spread};
+use crate::format::{mean_std, p_cell, plural, rate_spread};
 use crate::runs::{teams_order, Run, CONCEPT_ABLATIONS, FRAME_ABLATIONS};
-use crate::table1::{fisher_of, pooled_wins};
 use crate::StudyRequest;
-use anyhow::Result;
+use anyhow::{Context, Result};
 use intervene_policy::load_policy;
 use intervene_sim::{Concept, GameConfig};
+use intervene_stats::seeds;
 use intervene_train::evaluate;
 use intervene_train::RunDir;
 use std::collections::BTreeMap;
 use std::fmt::Write;
+use std::path::Path;
 
 /// Table 3's concept ablations against the full hard model; returns the claims lines it can
 /// decide ("dropping Orientation and Position hurts most").
-pub(crate) fn write_concept_ablation(
-    req: &StudyRequest,
-    table: &[Row],
-    ablations: &[Row],
-) -> Result<Vec<String>> {
+pub fn write_concept_ablation(req: &StudyRequest, table: &[Row], ablations: &[Row]) -> Result<()> {
     let mut md = format!(
         "# Table 3 (concepts): hard models trained on concept subsets
 
-Win rate, mean (std) over seeds, {} episodes per seed; Fisher's exact test of each ablation against the full hard model, seeds pooled (uncorrected).
+Win rate, mean (std) over seeds, {} episodes per seed; each ablation against the full hard model with the training seed as the unit: the difference of means with its 95% bootstrap interval and Welch's t-test (uncorrected; the claim \"dropping Orientation and Position hurts most\" is decided in `claims.md`). Every seed's figure is in `table3-concepts.json`.
 
-| teams | profile | model | concepts | seeds | win rate, mean (std) | vs hard: p |
-|---|---|---|---|---|---|---|
+| teams | profile | model | concepts | seeds | win rate, mean (std) | vs hard: difference [95% CI] | Welch p |
+|---|---|---|---|---|---|---|---|
 ",
         req.episodes
     );
-    let mut claims = Vec::new();
     let mut keys: Vec<(&str, &str)> = ablations
         .iter()
         .map(|r| (r.teams.as_str(), r.profile.as_str()))
@@ -49,7 +45,7 @@ Win rate, mean (std) over seeds, {} episodes per seed; Fisher's exact test of ea
         if let Some(h) = hard {
             let _ = writeln!(
                 md,
-                "| {teams} | `{profile}` | hard | all five | {} | {:.3} ({}) | - |",
+                "| {teams} | `{profile}` | hard | all five | {} | {:.3} ({}) | - | - |",
                 h.seeds.len(),
                 h.win_rate_mean,
                 rate_spread(h.win_rate_std, h.seeds.len())
@@ -63,49 +59,27 @@ Win rate, mean (std) over seeds, {} episodes per seed; Fisher's exact test of ea
             else {
                 continue;
             };
-            let p = hard.map(|h| fisher_of(&pooled_wins(a), &pooled_wins(h)));
+            let vs = hard.map(|h| versus(a, h));
             let _ = writeln!(
                 md,
                 "| {teams} | `{profile}` | {name} | {label} | {} | {:.3} ({}) | {} |",
                 a.seeds.len(),
                 a.win_rate_mean,
                 rate_spread(a.win_rate_std, a.seeds.len()),
-                p.map_or("-".into(), p_cell)
+                vs.unwrap_or_else(|| "- | -".into())
             );
             found.push((name, label, a));
         }
-        // The paper's concept ablations are in simulation only (Table 3's caption); the `real`
-        // rows stay in the table, beyond the claim.
-        if found.len() == CONCEPT_ABLATIONS.len() && profile == "sim" {
-            // "Hurts most" is tested against the next lowest ablation, not against the full model:
-            // R, S, T must be the lowest and significantly below the runner-up.
-            let mut ranked: Vec<_> = found.iter().collect();
-            ranked.sort_by(|a, b| a.2.win_rate_mean.total_cmp(&b.2.win_rate_mean));
-            let (worst, next) = (ranked[0], ranked[1]);
-            let p_next = fisher_of(&pooled_wins(worst.2), &pooled_wins(next.2));
-            let verdict = match (worst.0 == "abl-rst", p_next < 0.05) {
-                (true, true) => "reproduced",
-                (true, false) => "lowest, but not significantly below the next lowest",
-                (false, _) => "not reproduced",
-            };
-            let mut figures: Vec<String> = found
-                .iter()
-                .map(|f| format!("{} {:.3}", f.1, f.2.win_rate_mean))
-                .collect();
-            figures.push(format!(
-                "lowest ({}) vs next lowest ({}): {}",
-                worst.1,
-                next.1,
-                p_phrase("p", p_next)
-            ));
-            claims.push(format!(
-                "| dropping Orientation and Position hurts most | {teams} `{profile}` | {} (R, S, T drops O and P; Fisher, seeds pooled) | {verdict} |",
-                figures.join("; ")
-            ));
-        }
+        let _ = found;
     }
     std::fs::write(req.out.join("table3-concepts.md"), md)?;
-    Ok(claims)
+    write_rows_json(
+        &req.out.join("table3-concepts.json"),
+        req,
+        table,
+        ablations,
+        |v| v == "hard" || CONCEPT_ABLATIONS.iter().any(|a| a.0 == v),
+    )
 }
 
 /// The observation-frame ablation: world-frame runs against the egocentric ones.
@@ -117,10 +91,10 @@ pub(crate) fn write_frame_ablation(
     let mut md = format!(
         "# Observation frame: egocentric against FortAttack's world frame
 
-Win rate, mean (std) over seeds, {} episodes per seed; Fisher's exact test, seeds pooled (uncorrected).
+Win rate, mean (std) over seeds, {} episodes per seed; world against egocentric with the training seed as the unit: the difference of means with its 95% bootstrap interval and Welch's t-test (uncorrected). Every seed's figure is in `frame.json`.
 
-| teams | profile | model | egocentric | world | p |
-|---|---|---|---|---|---|
+| teams | profile | model | egocentric | world | world - egocentric [95% CI] | Welch p |
+|---|---|---|---|---|---|---|
 ",
         req.episodes
     );
@@ -148,7 +122,7 @@ Win rate, mean (std) over seeds, {} episodes per seed; Fisher's exact test, seed
             rate_spread(w.win_rate_std, w.seeds.len()),
             w.seeds.len(),
             plural(w.seeds.len(), "seed"),
-            p_cell(fisher_of(&pooled_wins(w), &pooled_wins(e)))
+            versus(w, e)
         );
         written += 1;
     }
@@ -156,7 +130,9 @@ Win rate, mean (std) over seeds, {} episodes per seed; Fisher's exact test, seed
         md.push_str("\nNo observation-frame runs yet (folders `<teams>/hard-world/seed-<k>`, `base-world`, beside the egocentric `hard` and `base`).\n");
     }
     std::fs::write(req.out.join("frame.md"), md)?;
-    Ok(())
+    write_rows_json(&req.out.join("frame.json"), req, table, ablations, |v| {
+        FRAME_ABLATIONS.iter().any(|f| f.0 == v || f.1 == v)
+    })
 }
 
 /// The oracle subsets of the paper's intervention ablation between none and all, as labels and
@@ -189,6 +165,7 @@ pub(crate) fn write_intervention_ablation(
         labels.join(" | "),
         "---|".repeat(labels.len())
     );
+    let mut per_seed = Vec::new();
     let mut by_teams: BTreeMap<&str, Vec<&Run>> = BTreeMap::new();
     for r in runs.iter().filter(|r| r.variant == "hard") {
         by_teams.entry(&r.teams).or_default().push(r);
@@ -231,8 +208,66 @@ pub(crate) fn write_intervention_ablation(
                 seeds.len(),
                 cells.join(" | ")
             );
+            per_seed.push(serde_json::json!({
+                "teams": teams,
+                "profile": profile,
+                "seeds": seeds.iter().map(|r| r.seed).collect::<Vec<_>>(),
+                "oracle": labels,
+                "win_rate": rates,
+            }));
         }
     }
+    md.push_str("\nEvery seed's win rate per oracle subset is in `table3-interventions.json` (`win_rate[subset][seed]`, in the order of `oracle` and `seeds`).\n");
     std::fs::write(req.out.join("table3-interventions.md"), md)?;
+    std::fs::write(
+        req.out.join("table3-interventions.json"),
+        serde_json::to_string_pretty(&serde_json::json!({
+            "episodes": req.episodes,
+            "seed": req.seed,
+            "tables": per_seed,
+        }))?,
+    )?;
     Ok(())
+}
+
+/// Two rows' per-seed win rates compared with the seed as the unit, as two table cells: the
+/// difference of means with its bootstrap interval, and Welch's p.
+fn versus(a: &Row, b: &Row) -> String {
+    let (x, y) = (a.seed_win_rates(), b.seed_win_rates());
+    if x.len() < 2 || y.len() < 2 {
+        return "- | -".into();
+    }
+    let c = seeds::compare(&x, &y, 0xab1a);
+    format!(
+        "{:+.3} [{:+.3}, {:+.3}] | {}",
+        c.difference.value,
+        c.difference.low,
+        c.difference.high,
+        p_cell(c.welch.p)
+    )
+}
+
+/// Every seed's figures of the rows of the chosen variants, as JSON (`table3-*.json`,
+/// `frame.json`).
+fn write_rows_json(
+    path: &Path,
+    req: &StudyRequest,
+    table: &[Row],
+    ablations: &[Row],
+    chosen: impl Fn(&str) -> bool,
+) -> Result<()> {
+    let rows: Vec<&Row> = table
+        .iter()
+        .chain(ablations)
+        .filter(|r| chosen(&r.variant))
+        .collect();
+    std::fs::write(
+        path,
+        serde_json::to_string_pretty(&serde_json::json!({
+            "episodes": req.episodes,
+            "seed": req.seed,
+            "rows": rows,
+        }))?,
+    )
+    .with_context(|| format!("writing {}", path.display()))
 }

@@ -1,26 +1,12 @@
-//! The study's behavioural effects of interventions (the paper's Figure 4, Section 6) and its
-//! intervention-budget curves (beyond the paper).
-//!
-//! Figure 4, with the study's hard models, every defender forced at every step through the one
-//! intervention path (`ConceptSchema::encode` into the model's node overrides):
-//! - `fig4-strategy.svg` / `.png`: hard 3v3 with Strategy forced to left, right or random, and
-//!   unforced: the defenders' mean x position at each step of 100 episodes (each episode's mean
-//!   over its alive defenders, then the mean over episodes; band: its 95% interval), and in the
-//!   table each episode's mean over its whole length, with a 95% interval over episodes;
-//! - hard 2v2 with Range unforced, forced to 0 (out of range) or to 1 (in range) for every
-//!   opponent: the probability the policy gives the tag action, the mean over episodes of each
-//!   episode's mean over alive defender steps, with a 95% interval over episodes;
-//! - hard 2v2 with both defenders forced onto Target A (opponent 1) or B, against unforced: the
-//!   win rate with its 95% Wilson interval, and McNemar's exact test against unforced on the
-//!   same episodes (the arms share their seeds, so the comparison is paired).
-//!
-//! Budget curves (`budget.svg` / `.png`, `budget.md`): the corrective oracle may look at no more
-//! than k concept groups per defender and step, picked by the model's uncertainty (a discrete
-//! group's 1 - max probability; a continuous group's miss rate measured on calibration episodes,
-//! since the model has no error head) or at random; the win rate against k, for hard and soft on
-//! `sim` and `real`.
+//! The study's behavioural effects of interventions (the paper's Figure 4, Section 6; written by
+//! [`crate::figure4`]) and its intervention-budget curves (beyond the paper; [`crate::budget`]),
+//! on every seed of each model: what they share is [`play`], which plays a checkpoint with a set
+//! of concept values forced on every defender at every step through the one intervention path
+//! (`ConceptSchema::encode` into the model's node overrides) and tallies what Figure 4 measures.
+//! No figure rests on the seed chosen for shipping.
 
-use crate::ship::SeedChoices;
+use crate::runs::Run;
+use crate::verdict::Claim;
 use crate::StudyRequest;
 use anyhow::Result;
 use burn::tensor::Device;
@@ -32,37 +18,44 @@ use intervene_stats::Proportion;
 use intervene_train::eval::EVAL_LANES;
 use intervene_train::RunDir;
 
-/// Figure 4 and the budget curves on the best seeds; returns the claims lines of Figure 4.
-pub(crate) fn write_effects(req: &StudyRequest, choices: &SeedChoices) -> Result<Vec<String>> {
-    let load =
-        |teams: &str, variant: &str| -> Result<Option<(intervene_policy::ConceptPolicy, String)>> {
-            let Some((run, _)) = choices.chosen(teams, variant)? else {
-                return Ok(None);
-            };
-            let dir = RunDir::new(&run.dir).policy_dir()?;
-            let name = format!("{variant} {teams} seed {}", run.seed);
-            Ok(Some((load_policy(&dir, &req.device)?, name)))
-        };
-    let hard2 = load("2v2", "hard")?;
-    let hard3 = load("3v3", "hard")?;
-    let soft2 = load("2v2", "soft")?;
-    fn as_ref(
-        m: &Option<(intervene_policy::ConceptPolicy, String)>,
-    ) -> Option<(&intervene_policy::ConceptPolicy, String)> {
-        m.as_ref().map(|(p, n)| (p, n.clone()))
-    }
-    let effects = crate::figure4::figure4(
-        as_ref(&hard2),
-        as_ref(&hard3),
+/// Every finished seed of `teams`/`variant`, loaded, in seed order.
+fn all_seeds(
+    runs: &[Run],
+    teams: &str,
+    variant: &str,
+    device: &Device,
+) -> Result<Vec<(u64, ConceptPolicy)>> {
+    runs.iter()
+        .filter(|r| r.teams == teams && r.variant == variant)
+        .map(|r| {
+            let dir = RunDir::new(&r.dir).policy_dir()?;
+            Ok((r.seed, load_policy(&dir, device)?))
+        })
+        .collect()
+}
+
+/// Figure 4 and the budget curves over every seed of hard 2v2 and 3v3 (and soft 2v2 for the
+/// budget); returns Figure 4's claims, undecided (the budget's comparisons are beyond the paper,
+/// decided among themselves in `budget.md`).
+pub fn write_effects(req: &StudyRequest, runs: &[Run]) -> Result<Vec<Claim>> {
+    let hard2 = all_seeds(runs, "2v2", "hard", &req.device)?;
+    let hard3 = all_seeds(runs, "3v3", "hard", &req.device)?;
+    let soft2 = all_seeds(runs, "2v2", "soft", &req.device)?;
+    let fig = crate::figure4::figure4(
+        &hard2,
+        &hard3,
         &req.out,
         req.episodes,
         req.seed,
         &req.device,
     )?;
-    let budget_models: Vec<_> = [as_ref(&hard2), as_ref(&soft2)]
-        .into_iter()
-        .flatten()
-        .collect();
+    let budget_models: Vec<(String, Vec<(u64, ConceptPolicy)>)> = [
+        ("hard 2v2".to_string(), hard2),
+        ("soft 2v2".to_string(), soft2),
+    ]
+    .into_iter()
+    .filter(|(_, m)| !m.is_empty())
+    .collect();
     if !budget_models.is_empty() {
         crate::budget::budget_curves(
             &budget_models,
@@ -73,7 +66,7 @@ pub(crate) fn write_effects(req: &StudyRequest, choices: &SeedChoices) -> Result
             &req.device,
         )?;
     }
-    Ok(effects.claims)
+    Ok(fig.claims)
 }
 
 /// Seed of the budget curves' calibration episodes (neither training's, selection's nor the
@@ -187,12 +180,4 @@ pub(crate) fn play(
         .map(|(s, n)| s / *n as f64)
         .collect();
     Ok(t)
-}
-
-/// Mean and half-width of its 95% interval (normal approximation over the samples).
-pub(crate) fn mean_ci(xs: &[f64]) -> (f64, f64) {
-    let n = xs.len().max(1) as f64;
-    let mean = xs.iter().sum::<f64>() / n;
-    let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0);
-    (mean, 1.96 * (var / n).sqrt())
 }

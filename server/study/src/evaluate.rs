@@ -8,7 +8,7 @@ use anyhow::Result;
 use intervene_policy::agent::Sampling;
 use intervene_policy::load_policy;
 use intervene_sim::{Concept, GameConfig, OracleMode, StrategyChoice};
-use intervene_stats::mcnemar_paired;
+use intervene_stats::paired_arms;
 use intervene_train::RunDir;
 use intervene_train::{evaluate, EvalSpec};
 use serde::Serialize;
@@ -21,6 +21,9 @@ pub struct SeedResult {
     pub win_rate: f64,
     pub intervened_win_rate: Option<f64>,
     pub concept_errors: BTreeMap<Concept, f64>,
+    /// McNemar's exact test of intervened against plain on this checkpoint's episodes (a
+    /// description of the checkpoint, never a comparison of models).
+    pub mcnemar_p: Option<f64>,
     #[serde(skip)]
     pub wins: Vec<bool>,
     #[serde(skip)]
@@ -39,8 +42,13 @@ pub struct Row {
     pub intervened_mean: Option<f64>,
     pub intervened_std: Option<f64>,
     pub concept_errors_mean: BTreeMap<Concept, f64>,
-    /// McNemar's exact test of intervened against plain, all seeds' episodes pooled.
-    pub mcnemar_p: Option<f64>,
+}
+
+impl Row {
+    /// Each seed's plain win rate, in seed order.
+    pub fn seed_win_rates(&self) -> Vec<f64> {
+        self.seeds.iter().map(|s| s.win_rate).collect()
+    }
 }
 
 /// The study's evaluation of `model` on `game`: `req.episodes` episodes from `req.seed`, sampled
@@ -106,6 +114,9 @@ pub fn evaluate_rows(req: &StudyRequest, runs: &[Run]) -> Result<Vec<Row>> {
                     win_rate: plain.win_rate.rate,
                     intervened_win_rate: intervened.as_ref().map(|r| r.win_rate.rate),
                     concept_errors: plain.concept_errors.clone(),
+                    mcnemar_p: intervened
+                        .as_ref()
+                        .map(|r| paired_arms(&r.wins, &plain.wins).mcnemar_p),
                     wins: plain.wins.clone(),
                     intervened_wins: intervened.map(|r| r.wins).unwrap_or_default(),
                 });
@@ -123,11 +134,6 @@ pub fn evaluate_rows(req: &StudyRequest, runs: &[Run]) -> Result<Vec<Row>> {
                     *concept_errors_mean.entry(*c).or_insert(0.0) += e / results.len() as f64;
                 }
             }
-            let pooled = |f: fn(&SeedResult) -> &Vec<bool>| -> Vec<bool> {
-                results.iter().flat_map(|s| f(s).iter().copied()).collect()
-            };
-            let mcnemar_p = (!iv.is_empty())
-                .then(|| mcnemar_paired(&pooled(|s| &s.intervened_wins), &pooled(|s| &s.wins)));
             rows.push(Row {
                 teams,
                 profile: profile.into(),
@@ -138,7 +144,6 @@ pub fn evaluate_rows(req: &StudyRequest, runs: &[Run]) -> Result<Vec<Row>> {
                 intervened_mean: (!iv.is_empty()).then_some(im),
                 intervened_std: (!iv.is_empty()).then_some(is),
                 concept_errors_mean,
-                mcnemar_p,
             });
         }
     }

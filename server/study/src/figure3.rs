@@ -6,13 +6,22 @@ use crate::runs::{variant_order, Run};
 use crate::StudyRequest;
 use anyhow::Result;
 use intervene_plot::{write_figure, Chart, Series};
+use intervene_stats::seeds::TimeToEvent;
 use intervene_train::run::read_metrics;
 use std::collections::BTreeMap;
 use std::fmt::Write;
 
-/// Learning curves over seeds, steps to 0.8 and the spread of final win rates; returns the claims
-/// lines on sample efficiency (hard against base and soft, by the mean curve's steps to 0.8).
-pub(crate) fn write_figure3(req: &StudyRequest, runs: &[Run]) -> Result<Vec<String>> {
+/// Per team size and model: each seed's environment steps to an evaluation win rate of
+/// [`THRESHOLD`] (censored at its last evaluation where it never gets there).
+pub type Learning = BTreeMap<(String, String), Vec<(u64, TimeToEvent)>>;
+
+/// The win rate whose first crossing measures learning speed (Figure 3's 0.8).
+pub const THRESHOLD: f64 = 0.8;
+
+/// Learning curves over seeds, steps to 0.8 and the spread of final win rates (`fig3.md`,
+/// `fig3.json` with every seed's figures); returns each seed's steps to 0.8 for the claims on
+/// learning speed.
+pub fn write_figure3(req: &StudyRequest, runs: &[Run]) -> Result<Learning> {
     let mut md = String::from(
         "# Figure 3: learning over seeds\n\nThe evaluation win rate during training (each run's own evaluations, 100 episodes each by default), against environment steps. Steps to 0.8: the first evaluation at which the mean over seeds reaches 0.8, and per seed (mean (std) over the seeds that reach it). Final: the last evaluation's win rate, mean (std, min, max) over seeds.\n\n| teams | model | seeds | steps to 0.8 (mean curve) | steps to 0.8 per seed, mean (std) [reached] | final win rate, mean (std) [min, max] |\n|---|---|---|---|---|---|\n",
     );
@@ -25,22 +34,23 @@ pub(crate) fn write_figure3(req: &StudyRequest, runs: &[Run]) -> Result<Vec<Stri
             .or_default()
             .push(r);
     }
-    let mut claims = Vec::new();
+    let mut learning: Learning = BTreeMap::new();
+    let mut per_seed_json = Vec::new();
     for (teams, variants) in by_teams {
         let mut series = Vec::new();
-        // Per model: the mean curve's steps to 0.8 (None: not reached) and its seeds.
-        let mut reach: BTreeMap<&str, (Option<f64>, usize)> = BTreeMap::new();
         let mut ordered: Vec<(&str, Vec<&Run>)> = variants.into_iter().collect();
         ordered.sort_by_key(|(v, _)| variant_order(v));
         for (variant, seeds) in ordered {
             // Each seed's evaluations as (env steps, win rate), by evaluation index.
             let mut curves: Vec<Vec<(f64, f64)>> = Vec::new();
+            let mut curve_seeds: Vec<u64> = Vec::new();
             for run in &seeds {
                 let path = run.dir.join("metrics.jsonl");
                 if !path.exists() {
                     continue;
                 }
                 let lines = read_metrics(&path)?;
+                curve_seeds.push(run.seed);
                 let per_defender = teams
                     .parse::<intervene_sim::Teams>()
                     .map_or(1, |t| t.defenders) as f64;
@@ -86,7 +96,32 @@ pub(crate) fn write_figure3(req: &StudyRequest, runs: &[Run]) -> Result<Vec<Stri
             let (f_mean, f_std) = mean_std(&finals);
             let f_min = finals.iter().copied().fold(f64::INFINITY, f64::min);
             let f_max = finals.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-            reach.insert(variant, (to_08, curves.len()));
+            let times: Vec<(u64, TimeToEvent)> = curve_seeds
+                .iter()
+                .zip(&curves)
+                .filter(|(_, c)| !c.is_empty())
+                .map(|(&seed, c)| {
+                    let t = match c.iter().find(|p| p.1 >= THRESHOLD) {
+                        Some(p) => TimeToEvent {
+                            time: p.0,
+                            reached: true,
+                        },
+                        None => TimeToEvent {
+                            time: c.last().map_or(0.0, |p| p.0),
+                            reached: false,
+                        },
+                    };
+                    (seed, t)
+                })
+                .collect();
+            per_seed_json.push(serde_json::json!({
+                "teams": teams,
+                "variant": variant,
+                "seeds": curve_seeds,
+                "steps_to_threshold": times.iter().map(|(_, t)| t).collect::<Vec<_>>(),
+                "final_win_rate": finals,
+            }));
+            learning.insert((teams.to_string(), variant.to_string()), times);
             let _ = writeln!(
                 md,
                 "| {teams} | {variant} | {} | {} | {} [{} of {}] | {f_mean:.3} ({}) [{f_min:.2}, {f_max:.2}] |",
@@ -115,25 +150,6 @@ pub(crate) fn write_figure3(req: &StudyRequest, runs: &[Run]) -> Result<Vec<Stri
                 band,
             });
         }
-        for other in ["base", "soft"] {
-            let (Some(&(hard, n)), Some(&(theirs, m))) = (reach.get("hard"), reach.get(other))
-            else {
-                continue;
-            };
-            let verdict = match (hard, theirs) {
-                (Some(h), Some(o)) if h < o => "reproduced (descriptive)",
-                (Some(_), None) => "reproduced (descriptive)",
-                (None, None) => "neither reaches 0.8",
-                _ => "not reproduced (descriptive)",
-            };
-            claims.push(format!(
-                "| hard learns faster than {other} | {teams} `sim` | environment steps until the mean evaluation curve reaches 0.8: hard {} ({n} {}), {other} {} ({m} {}) | {verdict} |",
-                steps_to(hard),
-                plural(n, "seed"),
-                steps_to(theirs),
-                plural(m, "seed"),
-            ));
-        }
         if series.is_empty() {
             continue;
         }
@@ -146,6 +162,14 @@ pub(crate) fn write_figure3(req: &StudyRequest, runs: &[Run]) -> Result<Vec<Stri
         };
         write_figure(&req.out.join(format!("fig3-{teams}")), &[chart], 1)?;
     }
+    md.push_str("\nThe claims on learning speed (`claims.md`) test each seed's steps to 0.8 with Gehan's test, a run that never reaches 0.8 counting as censored at its last evaluation; each seed's figures are in `fig3.json`.\n");
     std::fs::write(req.out.join("fig3.md"), md)?;
-    Ok(claims)
+    std::fs::write(
+        req.out.join("fig3.json"),
+        serde_json::to_string_pretty(&serde_json::json!({
+            "threshold": THRESHOLD,
+            "models": per_seed_json,
+        }))?,
+    )?;
+    Ok(learning)
 }

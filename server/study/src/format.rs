@@ -29,9 +29,12 @@ pub(crate) fn rate_spread(std: f64, n: usize) -> String {
     spread(std, n, |s| format!("{s:.3}"))
 }
 
-/// A p value as a table cell: four decimals, or "< 0.0001" below what four decimals show.
+/// A p value as a table cell: four decimals, "< 0.0001" below what four decimals show, or "-"
+/// where there is none (an undefined test).
 pub(crate) fn p_cell(p: f64) -> String {
-    if p < 1e-4 {
+    if !p.is_finite() {
+        "-".into()
+    } else if p < 1e-4 {
         "< 0.0001".into()
     } else {
         format!("{p:.4}")

@@ -56,6 +56,7 @@ pub mod runs;
 pub mod ship;
 pub mod sweep;
 pub mod table1;
+pub mod verdict;
 
 use anyhow::{Context, Result};
 use burn::tensor::Device;
@@ -98,23 +99,24 @@ pub fn study(req: StudyRequest) -> Result<()> {
     }
     std::fs::create_dir_all(&req.out).with_context(|| format!("creating {}", req.out.display()))?;
     let rows = evaluate::evaluate_rows(&req, &runs)?;
-    let tests = table1::table1_tests(&rows);
     let (table_rows, ablation_rows): (Vec<evaluate::Row>, Vec<evaluate::Row>) = rows
         .into_iter()
         .partition(|r| runs::VARIANTS.contains(&r.variant.as_str()));
-    table1::write_table1(&req, &table_rows, &tests)?;
-    let concept_ablation = ablations::write_concept_ablation(&req, &table_rows, &ablation_rows)?;
+    table1::write_table1(&req, &table_rows)?;
+    ablations::write_concept_ablation(&req, &table_rows, &ablation_rows)?;
     ablations::write_frame_ablation(&req, &table_rows, &ablation_rows)?;
     let learning = figure3::write_figure3(&req, &runs)?;
     ablations::write_intervention_ablation(&req, &table_rows, &runs)?;
-    let effects = effects::write_effects(&req, &choices)?;
-    let more: Vec<String> = learning
-        .into_iter()
-        .chain(concept_ablation)
-        .chain(effects)
-        .collect();
-    let claims = claims::write_claims(&req, &table_rows, &tests, &more)?;
-    let summary = report::write_summary(&req, &table_rows, &runs, &training, &claims)?;
+    let effects = effects::write_effects(&req, &runs)?;
+    let mut claims = claims::build(claims::ClaimInputs {
+        rows: &table_rows,
+        ablations: &ablation_rows,
+        learning: &learning,
+        effects,
+    });
+    verdict::decide(&mut claims);
+    let claims_md = claims::write_claims(&req, &claims)?;
+    let summary = report::write_summary(&req, &table_rows, &runs, &training, &claims_md)?;
     if let Some(readme) = &req.readme {
         report::replace_marked_section(readme, &summary)?;
         println!("study: results section of {} rewritten", readme.display());

@@ -24,6 +24,7 @@
 use anyhow::{bail, Context, Result};
 use intervene_train::RunDir;
 use std::collections::VecDeque;
+use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
@@ -48,6 +49,14 @@ impl Job {
     /// `<teams>/<name>/seed-<k>`.
     pub fn key(&self) -> String {
         format!("{}/{}/seed-{}", self.teams, self.name, self.seed)
+    }
+
+    /// Whether `--only PATTERN` picks this job: the pattern is its key or the key's first path
+    /// segments (`2v2`, `2v2/hard`, `2v2/hard/seed-1`; never `seed-10` for `seed-1`).
+    pub fn selected_by(&self, pattern: &str) -> bool {
+        let key = self.key();
+        let pattern = pattern.trim_end_matches('/');
+        key == pattern || key.starts_with(&format!("{pattern}/"))
     }
 }
 
@@ -176,7 +185,7 @@ pub fn train_all(req: &TrainPlan, stop: &AtomicBool) -> Result<(usize, usize)> {
     let exe = std::env::current_exe().context("finding the intervene program")?;
     let jobs: VecDeque<Job> = plan()
         .into_iter()
-        .filter(|j| req.only.is_empty() || req.only.iter().any(|o| j.key().starts_with(o.as_str())))
+        .filter(|j| req.only.is_empty() || req.only.iter().any(|o| j.selected_by(o)))
         .map(|mut j| {
             if let Some(s) = req.samples {
                 j.samples = s;
@@ -296,6 +305,9 @@ fn run_job(
         cmd.args(["--teams", &job.teams, "--seed", &job.seed.to_string()]);
         cmd.args(&job.model_args);
     }
+    // Its own process group: a Ctrl-C at the terminal reaches the coordinator only, which
+    // forwards one SIGTERM (a second signal would make `train` abort without saving).
+    cmd.process_group(0);
     let mut child = cmd
         .stdin(Stdio::null())
         .stdout(log.try_clone()?)
@@ -413,6 +425,20 @@ mod tests {
                 .find(|f| f.teams == j.teams && f.name == "hard")
                 .unwrap();
             assert_eq!(j.samples, full.samples, "{}", j.key());
+        }
+    }
+
+    #[test]
+    fn only_picks_whole_path_segments() {
+        let job = plan()
+            .into_iter()
+            .find(|j| j.key() == "2v2/hard/seed-10")
+            .unwrap();
+        for yes in ["2v2", "2v2/", "2v2/hard", "2v2/hard/seed-10"] {
+            assert!(job.selected_by(yes), "{yes}");
+        }
+        for no in ["2v2/hard/seed-1", "2v2/ha", "3v3", "2v2/hard-world"] {
+            assert!(!job.selected_by(no), "{no}");
         }
     }
 
