@@ -931,7 +931,7 @@ fn study_train_stopped_by_sigterm_saves_every_running_run_and_resumes_them() {
         ]
         .map(String::from)
     };
-    let mut coordinator = Command::new(env!("CARGO_BIN_EXE_intervene"))
+    let coordinator = Command::new(env!("CARGO_BIN_EXE_intervene"))
         .args(args("2000000"))
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())

@@ -1,6 +1,6 @@
 //! `intervene train` and `intervene eval`: the trainer and the evaluator on the command line.
 
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 use burn::tensor::Device;
 use indicatif::{ProgressBar, ProgressStyle};
 use intervene_policy::agent::Sampling;
@@ -126,20 +126,14 @@ pub fn train(req: TrainRequest) -> Result<()> {
         let game = req.game.clone().with_frame(req.frame);
         let mut cfg = TrainConfig::new(req.teams, game, model);
         if let Some(path) = &req.config {
-            let mut doc = serde_json::to_value(&cfg)?;
             let patch: serde_json::Value = serde_json::from_str(
                 &std::fs::read_to_string(path)
                     .with_context(|| format!("reading {}", path.display()))?,
             )
             .with_context(|| format!("parsing {}", path.display()))?;
-            let serde_json::Value::Object(p) = patch else {
-                bail!("{}: expected a JSON object", path.display())
-            };
-            for (k, v) in p {
-                doc[TrainConfig::canonical_field(&k)] = v;
-            }
-            cfg = serde_json::from_value(doc)
-                .with_context(|| format!("{}: not a training config", path.display()))?;
+            cfg = cfg
+                .patched(patch)
+                .map_err(|e| anyhow::anyhow!("{}: not a training config: {e}", path.display()))?;
         }
         cfg.seed = req.seed;
         if let Some(s) = req.steps {

@@ -678,8 +678,9 @@ impl GameConfig {
     }
 }
 
-/// Lays `patch` over `base`: objects merge key by key, anything else replaces.
-fn merge(base: &mut serde_json::Value, patch: serde_json::Value) {
+/// Lays `patch` over `base`: objects merge key by key, anything else replaces (the patch rule of
+/// every config file: a game config here, a training config in `intervene-train`).
+pub fn merge(base: &mut serde_json::Value, patch: serde_json::Value) {
     match (base, patch) {
         (serde_json::Value::Object(b), serde_json::Value::Object(p)) => {
             for (k, v) in p {

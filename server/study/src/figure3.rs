@@ -8,6 +8,7 @@ use anyhow::Result;
 use intervene_plot::{write_figure, Chart, Series};
 use intervene_stats::seeds::TimeToEvent;
 use intervene_train::run::read_metrics;
+use intervene_train::RunDir;
 use std::collections::BTreeMap;
 use std::fmt::Write;
 
@@ -45,7 +46,7 @@ pub fn write_figure3(req: &StudyRequest, runs: &[Run]) -> Result<Learning> {
             let mut curves: Vec<Vec<(f64, f64)>> = Vec::new();
             let mut curve_seeds: Vec<u64> = Vec::new();
             for run in &seeds {
-                let path = run.dir.join("metrics.jsonl");
+                let path = RunDir::new(&run.dir).metrics_path();
                 if !path.exists() {
                     continue;
                 }

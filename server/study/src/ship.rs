@@ -138,7 +138,10 @@ pub(crate) fn ship_run(run: &Run, to: &Path, provenance: &serde_json::Value) -> 
     // One the run lacks is removed, not left stale from an earlier model.
     for (source, name) in [
         (run.dir.join("config.json"), "train.json"),
-        (from.join("eval.json"), "selection-eval.json"),
+        (
+            from.join(intervene_train::run_dir::SELECTION_FILE),
+            "selection-eval.json",
+        ),
     ] {
         if source.exists() {
             std::fs::copy(&source, to.join(name))

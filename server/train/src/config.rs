@@ -129,6 +129,26 @@ impl TrainConfig {
             .map_or(name, |(_, new)| new)
     }
 
+    /// This config with a JSON object laid over it, the way a game config is (objects merge key
+    /// by key, so `{"game": {"tagging": {"range": 0.5}}}` changes one number of the game and
+    /// keeps the rest; anything else replaces), top-level fields under their old names accepted
+    /// ([`Self::canonical_field`]); the result is validated.
+    pub fn patched(&self, patch: serde_json::Value) -> Result<Self, String> {
+        let serde_json::Value::Object(fields) = patch else {
+            return Err("expected a JSON object".into());
+        };
+        let renamed: serde_json::Map<String, serde_json::Value> = fields
+            .into_iter()
+            .map(|(k, v)| (Self::canonical_field(&k).to_string(), v))
+            .collect();
+        let mut doc = serde_json::to_value(self).map_err(|e| e.to_string())?;
+        intervene_sim::config::merge(&mut doc, serde_json::Value::Object(renamed));
+        let cfg: Self = serde_path_to_error::deserialize(doc)
+            .map_err(|e| format!("field {}: {}", e.path(), e.inner()))?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
     /// The defaults for a model on a game.
     pub fn new(teams: Teams, game: GameConfig, model: ModelConfig) -> Self {
         Self {
@@ -235,5 +255,44 @@ impl TrainConfig {
             );
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use intervene_policy::{ModelConfig, Variant};
+
+    fn defaults() -> TrainConfig {
+        let teams = Teams::equal(2);
+        let model = ModelConfig::variant(Variant::Hard, teams.total() * 7, 2);
+        TrainConfig::new(teams, GameConfig::sim(), model)
+    }
+
+    #[test]
+    fn a_patch_merges_nested_objects_and_keeps_the_rest() {
+        let base = defaults();
+        let patch = serde_json::json!({"game": {"tagging": {"range": 0.5}}, "clip": 0.1});
+        let cfg = base.patched(patch).unwrap();
+        assert_eq!(cfg.game.tagging.range, 0.5);
+        // The rest of the game is the base's, not a default-filled or missing one.
+        assert_eq!(cfg.game.tagging.half_angle, base.game.tagging.half_angle);
+        assert_eq!(cfg.game.world.dt, base.game.world.dt);
+        assert_eq!(cfg.clip_coef, 0.1, "an old field name is accepted");
+        assert_eq!(cfg.lr, base.lr);
+    }
+
+    #[test]
+    fn a_bad_patch_names_its_field() {
+        let base = defaults();
+        let err = base
+            .patched(serde_json::json!({"seq_len": "long"}))
+            .unwrap_err();
+        assert!(err.contains("seq_len"), "{err}");
+        let err = base
+            .patched(serde_json::json!({"clip_coef": -1.0}))
+            .unwrap_err();
+        assert!(err.contains("clip_coef"), "{err}");
+        assert!(base.patched(serde_json::json!([1])).is_err());
     }
 }

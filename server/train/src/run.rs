@@ -159,10 +159,11 @@ fn select_best(dir: &Path, ppo: &Ppo, best: &mut Option<f64>, device: &Device) -
     let rate = report.win_rate.rate;
     if best.is_none_or(|b| rate > b) {
         *best = Some(rate);
-        let best_dir = RunDir::new(dir).best();
+        let run = RunDir::new(dir);
+        let best_dir = run.best();
         save_policy(&best_dir, &ppo.policy)?;
         std::fs::write(
-            best_dir.join("eval.json"),
+            run.selection_path(),
             serde_json::to_string_pretty(
                 &serde_json::json!({"iteration": ppo.iteration, "global_step": ppo.global_step, "report": report}),
             )?,

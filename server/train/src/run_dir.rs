@@ -18,6 +18,9 @@ use anyhow::{bail, Context, Result};
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
 
+/// The selecting evaluation's file name inside `best/`.
+pub const SELECTION_FILE: &str = "eval.json";
+
 /// A run folder (it need not exist yet).
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct RunDir {
@@ -102,6 +105,11 @@ impl RunDir {
         self.root.join("best")
     }
 
+    /// `best/eval.json`, the evaluation that made `best/` the best checkpoint.
+    pub fn selection_path(&self) -> PathBuf {
+        self.best().join(SELECTION_FILE)
+    }
+
     /// The `done` marker.
     pub fn done_path(&self) -> PathBuf {
         self.root.join("done")
@@ -184,7 +192,7 @@ impl RunDir {
 
     /// `best/eval.json`; `None` where the run has none, an error where it does not parse.
     pub fn read_selection(&self) -> Result<Option<SelectionEval>> {
-        let path = self.best().join("eval.json");
+        let path = self.selection_path();
         if !path.exists() {
             return Ok(None);
         }

@@ -1,0 +1,135 @@
+"""The study's seed-level statistics, recomputed with scipy and rliable.
+
+`intervene study` writes `docs/results/study/claims.json`: every claim with each arm's per-seed
+values, its test's p-value, the exact permutation p, and bootstrap intervals. This test recomputes
+them from the per-seed values alone: the parametric p-values with scipy (to 1e-6), the permutation
+p-values exactly with scipy's `permutation_test`, and the bootstrap intervals with rliable's
+`StratifiedIndependentBootstrap` (within Monte-Carlo tolerance).
+"""
+
+import json
+import math
+import pathlib
+
+import numpy as np
+import pytest
+from scipy import stats
+
+rly = pytest.importorskip("rliable.library")
+metrics = pytest.importorskip("rliable.metrics")
+
+ROOT = pathlib.Path(__file__).resolve().parents[3]
+CLAIMS = ROOT / "docs" / "results" / "study" / "claims.json"
+# Bootstrap resamples here; the study uses 20,000. Percentile bounds of a mean of win rates move by
+# about 0.002 between runs at these counts, so 0.01 is a tolerance no correct implementation misses.
+REPS = 20_000
+BOUND_TOL = 0.01
+
+
+def load_claims():
+    with CLAIMS.open() as f:
+        return json.load(f)["claims"]
+
+
+def claims_of(test):
+    return [c for c in load_claims() if c["test"] == test and math.isfinite(c["p"] or math.nan)]
+
+
+def arms(c):
+    return np.array(c["x"]["values"], float), np.array(c["y"]["values"], float)
+
+
+def ident(c):
+    return f'{c["claim"]} / {c["setup"]}'
+
+
+def test_the_study_wrote_claims_for_every_test():
+    tests = {c["test"] for c in load_claims()}
+    assert {"welch", "paired_t", "brown_forsythe", "gehan"} <= tests, tests
+
+
+@pytest.mark.parametrize("c", claims_of("welch"), ids=ident)
+def test_welch_p_and_permutation_p_match_scipy(c):
+    x, y = arms(c)
+    assert c["p"] == pytest.approx(stats.ttest_ind(x, y, equal_var=False).pvalue, abs=1e-6)
+    # The study's two-sided permutation p: the share of relabellings with |mean difference| at
+    # least the observed one's; scipy enumerates every relabelling when n_resamples is infinite.
+    if math.comb(len(x) + len(y), len(x)) <= 2_000_000:
+        res = stats.permutation_test(
+            (x, y),
+            lambda a, b, axis: np.abs(np.mean(a, axis=axis) - np.mean(b, axis=axis)),
+            permutation_type="independent",
+            alternative="greater",
+            n_resamples=np.inf,
+            vectorized=True,
+        )
+        assert c["permutation_p"] == pytest.approx(res.pvalue, abs=1e-9)
+
+
+@pytest.mark.parametrize("c", claims_of("welch"), ids=ident)
+def test_bootstrap_intervals_match_rliable(c):
+    x, y = arms(c)
+    bs = rly.StratifiedIndependentBootstrap(x[:, None], y[:, None], seed=0)
+    low, high = bs.conf_int(
+        lambda a, b: np.array([a.mean() - b.mean()]), reps=REPS, method="percentile"
+    )[:, 0]
+    assert c["effect"]["value"] == pytest.approx(x.mean() - y.mean(), abs=1e-12)
+    assert c["effect"]["low"] == pytest.approx(low, abs=BOUND_TOL)
+    assert c["effect"]["high"] == pytest.approx(high, abs=BOUND_TOL)
+    # The probability of improvement and its interval (rliable's metric on one task).
+    point, interval = rly.get_interval_estimates(
+        {"xy": (x[:, None], y[:, None])}, metrics.probability_of_improvement, reps=REPS
+    )
+    assert c["improvement"]["value"] == pytest.approx(point["xy"], abs=1e-12)
+    # P(X > Y) over n x m pairs moves in steps of 1 / (n m): allow one step.
+    step = 1.0 / (len(x) * len(y)) + 1e-9
+    assert c["improvement"]["low"] == pytest.approx(interval["xy"][0], abs=step)
+    assert c["improvement"]["high"] == pytest.approx(interval["xy"][1], abs=step)
+    # Each arm's mean and its interval.
+    for arm, v in (("x", x), ("y", y)):
+        point, interval = rly.get_interval_estimates(
+            {"a": v[:, None]}, lambda s: np.array([metrics.aggregate_mean(s)]), reps=REPS
+        )
+        assert c[arm]["mean"]["value"] == pytest.approx(point["a"][0], abs=1e-12)
+        assert c[arm]["mean"]["low"] == pytest.approx(interval["a"][0, 0], abs=BOUND_TOL)
+        assert c[arm]["mean"]["high"] == pytest.approx(interval["a"][1, 0], abs=BOUND_TOL)
+
+
+@pytest.mark.parametrize("c", claims_of("paired_t"), ids=ident)
+def test_paired_p_and_sign_flip_p_match_scipy(c):
+    x, y = arms(c)
+    d = x - y
+    if np.ptp(d) == 0:
+        pytest.skip("no spread in the differences")
+    assert c["p"] == pytest.approx(stats.ttest_rel(x, y).pvalue, abs=1e-6)
+    res = stats.permutation_test(
+        (d,),
+        lambda a, axis: np.abs(np.mean(a, axis=axis)),
+        permutation_type="samples",
+        alternative="greater",
+        n_resamples=np.inf,
+        vectorized=True,
+    )
+    assert c["permutation_p"] == pytest.approx(res.pvalue, abs=1e-9)
+
+
+@pytest.mark.parametrize("c", claims_of("brown_forsythe"), ids=ident)
+def test_brown_forsythe_matches_scipy_levene_on_the_median(c):
+    x, y = arms(c)
+    assert c["p"] == pytest.approx(stats.levene(x, y, center="median").pvalue, abs=1e-6)
+
+
+def test_holm_is_over_the_claims_and_nothing_else():
+    claims = [c for c in load_claims() if c["p"] is not None and math.isfinite(c["p"])]
+    p = np.array([c["p"] for c in claims])
+    order = np.argsort(p, kind="stable")
+    m = len(p)
+    adjusted = np.empty(m)
+    running = 0.0
+    for rank, i in enumerate(order):
+        running = max(running, min(1.0, (m - rank) * p[i]))
+        adjusted[i] = running
+    for c, a in zip(claims, adjusted):
+        assert c["holm_p"] == pytest.approx(a, abs=1e-12), ident(c)
+        if c["verdict"] == "reproduced":
+            assert a < 0.05
