@@ -117,7 +117,7 @@ pub fn train(req: TrainRequest) -> Result<()> {
             update_threads: req.threads,
         }
     } else {
-        let obs_len = 7 * req.teams.total();
+        let obs_len = req.teams.obs_len();
         let mut model = ModelConfig::variant(req.model, obs_len, req.teams.attackers);
         if let Some(c) = &req.concepts {
             model = ModelConfig::custom(c, model.residual, obs_len, req.teams.attackers);

@@ -75,7 +75,7 @@ pub fn load_models_skipping(dir: &Path, device: &Device) -> Result<(Vec<Model>, 
         {
             device.seed(7);
             let policy = ConceptPolicy::init(
-                ModelConfig::variant(variant, 7 * teams.total(), teams.attackers),
+                ModelConfig::variant(variant, teams.obs_len(), teams.attackers),
                 device,
             );
             models.push(Model {

@@ -7,6 +7,7 @@
 //! - [`loss`]: focal loss and the concept loss;
 //! - [`fused`]: the network's training-mode forward and backward by hand, for fast CPU updates;
 //! - [`checkpoint`]: config + weights on disk, with clear errors;
+//! - [`export`]: the weights as safetensors for other frameworks (the Python package's format);
 //! - [`device`]: the backend choice (CPU by default, wgpu behind the `gpu` feature).
 
 #![warn(missing_docs)]
@@ -14,6 +15,7 @@
 pub mod agent;
 pub mod checkpoint;
 pub mod device;
+pub mod export;
 pub mod fused;
 pub mod iternorm;
 pub mod loss;

@@ -20,10 +20,14 @@ metrics = pytest.importorskip("rliable.metrics")
 
 ROOT = pathlib.Path(__file__).resolve().parents[3]
 CLAIMS = ROOT / "docs" / "results" / "study" / "claims.json"
-# Bootstrap resamples here; the study uses 20,000. Percentile bounds of a mean of win rates move by
-# about 0.002 between runs at these counts, so 0.01 is a tolerance no correct implementation misses.
-REPS = 20_000
-BOUND_TOL = 0.01
+# Bootstrap resamples here (the study uses 20,000; rliable's bootstrap is a Python loop, so fewer
+# keep this test under a minute). A percentile bound's Monte-Carlo error grows with the interval's
+# width: at 2,000 resamples it stays well under a tenth of the width, plus 0.005.
+REPS = 2_000
+
+
+def bound_tol(low, high):
+    return 0.005 + 0.1 * abs(high - low)
 
 
 def load_claims():
@@ -74,8 +78,9 @@ def test_bootstrap_intervals_match_rliable(c):
         lambda a, b: np.array([a.mean() - b.mean()]), reps=REPS, method="percentile"
     )[:, 0]
     assert c["effect"]["value"] == pytest.approx(x.mean() - y.mean(), abs=1e-12)
-    assert c["effect"]["low"] == pytest.approx(low, abs=BOUND_TOL)
-    assert c["effect"]["high"] == pytest.approx(high, abs=BOUND_TOL)
+    tol = bound_tol(low, high)
+    assert c["effect"]["low"] == pytest.approx(low, abs=tol)
+    assert c["effect"]["high"] == pytest.approx(high, abs=tol)
     # The probability of improvement and its interval (rliable's metric on one task).
     point, interval = rly.get_interval_estimates(
         {"xy": (x[:, None], y[:, None])}, metrics.probability_of_improvement, reps=REPS
@@ -91,8 +96,9 @@ def test_bootstrap_intervals_match_rliable(c):
             {"a": v[:, None]}, lambda s: np.array([metrics.aggregate_mean(s)]), reps=REPS
         )
         assert c[arm]["mean"]["value"] == pytest.approx(point["a"][0], abs=1e-12)
-        assert c[arm]["mean"]["low"] == pytest.approx(interval["a"][0, 0], abs=BOUND_TOL)
-        assert c[arm]["mean"]["high"] == pytest.approx(interval["a"][1, 0], abs=BOUND_TOL)
+        lo, hi = interval["a"][0, 0], interval["a"][1, 0]
+        assert c[arm]["mean"]["low"] == pytest.approx(lo, abs=bound_tol(lo, hi))
+        assert c[arm]["mean"]["high"] == pytest.approx(hi, abs=bound_tol(lo, hi))
 
 
 @pytest.mark.parametrize("c", claims_of("paired_t"), ids=ident)

@@ -150,6 +150,11 @@ impl Teams {
     pub fn total(self) -> usize {
         self.defenders + self.attackers
     }
+
+    /// Floats in one defender's observation: [`crate::OBS_PER_AGENT`] per agent.
+    pub fn obs_len(self) -> usize {
+        crate::OBS_PER_AGENT * self.total()
+    }
 }
 
 impl FromStr for Teams {

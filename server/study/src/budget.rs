@@ -196,7 +196,19 @@ pub fn budget_curves(
             plural(c.x.values.len(), "seed"),
             p_cell(c.p),
             c.permutation_p.map_or("-".into(), p_cell),
-            c.verdict_text()
+            match c.verdict {
+                verdict::Verdict::Reproduced => format!(
+                    "uncertainty better ({})",
+                    crate::format::p_phrase("Holm p", c.holm_p)
+                ),
+                verdict::Verdict::OtherWay => format!(
+                    "random better ({})",
+                    crate::format::p_phrase("Holm p", c.holm_p)
+                ),
+                verdict::Verdict::Level =>
+                    format!("level ({})", crate::format::p_phrase("Holm p", c.holm_p)),
+                verdict::Verdict::Untestable => "untestable".into(),
+            }
         );
     }
     std::fs::write(out.join("budget.md"), &md)?;

@@ -208,13 +208,14 @@ fn estimate(e: &Estimate, decimals: usize) -> String {
     if !e.value.is_finite() {
         return "-".into();
     }
-    format!(
-        "{:.d$} [{:.d$}, {:.d$}]",
-        e.value,
-        e.low,
-        e.high,
-        d = decimals
-    )
+    let n = |v: f64| {
+        if v.is_infinite() {
+            "unbounded".to_string()
+        } else {
+            format!("{v:.decimals$}")
+        }
+    };
+    format!("{} [{}, {}]", n(e.value), n(e.low), n(e.high))
 }
 
 /// The figures cell of a claim.

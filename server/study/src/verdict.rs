@@ -207,9 +207,15 @@ impl Claim {
     ) -> Self {
         let seed = claim_seed(claim, setup);
         let bf = brown_forsythe(x.2, y.2);
+        // A resample whose second arm has no spread has an unbounded ratio (1 where neither has).
+        let ratio_of = |a: &[f64], b: &[f64]| match (seeds::std_dev(a), seeds::std_dev(b)) {
+            (sa, sb) if sb > 0.0 => sa / sb,
+            (sa, _) if sa > 0.0 => f64::INFINITY,
+            _ => 1.0,
+        };
         let ratio = seeds::bootstrap(
             &[x.2, y.2],
-            |g| seeds::std_dev(&g[0]) / seeds::std_dev(&g[1]),
+            |g| ratio_of(&g[0], &g[1]),
             seeds::BOOTSTRAP_REPS,
             seed,
         );

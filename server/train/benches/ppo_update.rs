@@ -95,7 +95,7 @@ fn main() {
                 }
             };
             device.seed(0);
-            let model = ModelConfig::variant(variant, 7 * teams.total(), teams.attackers);
+            let model = ModelConfig::variant(variant, teams.obs_len(), teams.attackers);
             let mut cfg = TrainConfig::new(teams, GameConfig::sim(), model.clone());
             // One epoch over the batch: update time per minibatch is total update time / minibatches.
             cfg.update_epochs = 1;

@@ -218,7 +218,7 @@ impl TrainConfig {
                 self.game.reality.severity
             ));
         }
-        if self.model.n_opponents != teams.attackers || self.model.obs_len != 7 * teams.total() {
+        if self.model.n_opponents != teams.attackers || self.model.obs_len != teams.obs_len() {
             return Err(format!(
                 "model: built for {} opponents and observations of {}, but the game is {teams}",
                 self.model.n_opponents, self.model.obs_len
@@ -265,7 +265,7 @@ mod tests {
 
     fn defaults() -> TrainConfig {
         let teams = Teams::equal(2);
-        let model = ModelConfig::variant(Variant::Hard, teams.total() * 7, 2);
+        let model = ModelConfig::variant(Variant::Hard, teams.obs_len(), 2);
         TrainConfig::new(teams, GameConfig::sim(), model)
     }
 
