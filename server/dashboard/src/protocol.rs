@@ -7,7 +7,10 @@
 //! Client messages are parsed strictly (unknown types and unknown fields are errors); every error
 //! is answered with an [`ServerMessage::Error`] and the session goes on.
 
-use intervene_sim::{Concept, ConceptError, ConceptSchema, ConceptValue, OracleMode, TagEvent};
+use intervene_sim::config::MAX_SEVERITY;
+use intervene_sim::{
+    Concept, ConceptError, ConceptSchema, ConceptValue, GameConfig, OracleMode, TagEvent,
+};
 use intervene_stats::Proportion;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
@@ -103,6 +106,183 @@ pub enum ClientMessage {
         /// Seed of the episode seeds (random when absent).
         seed: Option<u64>,
     },
+}
+
+/// A client message, fully typed: what [`parse_client`] yields and the session handles. It is
+/// [`ClientMessage`] (the wire's shape, from which the JSON Schema is generated) with every field
+/// that the wire carries as free JSON parsed and checked: an override's value into a
+/// [`ConceptValue`] of its concept, a severity into a number in range, an oracle mode into an
+/// [`OracleMode`], the defaults filled in.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Request {
+    /// [`ClientMessage::NewEpisode`].
+    NewEpisode {
+        /// A model name from `hello.models`.
+        model: Option<String>,
+        /// `sim` or `real`.
+        profile: Option<String>,
+        /// In [0, `MAX_SEVERITY`].
+        severity: Option<f32>,
+        /// `sampled`, `left`, `right` or `random`.
+        strategy: Option<String>,
+        /// The episode's seed.
+        seed: Option<u64>,
+    },
+    /// [`ClientMessage::Control`].
+    Control {
+        /// Play, pause or step.
+        action: ControlAction,
+        /// Steps per second.
+        speed: Option<f64>,
+    },
+    /// [`ClientMessage::Override`].
+    Override {
+        /// Defender index; `None` for all.
+        defender: Option<usize>,
+        /// The opponent, for per-opponent concepts.
+        opponent: Option<usize>,
+        /// The value, typed and carrying its concept (its bounds against the model's schema are
+        /// checked when set).
+        value: ConceptValue,
+        /// Hold or once.
+        mode: OverrideMode,
+    },
+    /// [`ClientMessage::ClearOverride`].
+    ClearOverride {
+        /// Defender index, or all.
+        defender: Option<usize>,
+        /// Concept, or all.
+        concept: Option<Concept>,
+        /// Opponent, or all.
+        opponent: Option<usize>,
+    },
+    /// [`ClientMessage::Oracle`].
+    Oracle {
+        /// The concepts.
+        concepts: Vec<Concept>,
+        /// Corrective (the default) or overwrite.
+        mode: OracleMode,
+    },
+    /// [`ClientMessage::Fork`].
+    Fork,
+    /// [`ClientMessage::Unfork`].
+    Unfork,
+    /// [`ClientMessage::Seek`].
+    Seek {
+        /// Step number.
+        step: u32,
+    },
+    /// [`ClientMessage::Preview`].
+    Preview {
+        /// Defender index.
+        defender: usize,
+        /// The concept.
+        concept: Concept,
+        /// The opponent.
+        opponent: Option<usize>,
+    },
+    /// [`ClientMessage::Batch`].
+    Batch {
+        /// Number of episodes.
+        episodes: u64,
+        /// Seed of the episode seeds.
+        seed: Option<u64>,
+    },
+}
+
+impl Request {
+    /// Types a wire message; the error is ready to send and names the field.
+    pub fn from_wire(msg: ClientMessage) -> Result<Self, ServerMessage> {
+        Ok(match msg {
+            ClientMessage::NewEpisode {
+                model,
+                profile,
+                severity,
+                strategy,
+                seed,
+            } => Request::NewEpisode {
+                model,
+                profile,
+                severity: severity.as_ref().map(severity_of).transpose()?,
+                strategy,
+                seed,
+            },
+            ClientMessage::Control { action, speed } => Request::Control { action, speed },
+            ClientMessage::Override {
+                defender,
+                concept,
+                opponent,
+                value,
+                mode,
+            } => Request::Override {
+                defender,
+                opponent,
+                value: override_value(concept, &value)?,
+                mode: mode.unwrap_or_default(),
+            },
+            ClientMessage::ClearOverride {
+                defender,
+                concept,
+                opponent,
+            } => Request::ClearOverride {
+                defender,
+                concept,
+                opponent,
+            },
+            ClientMessage::Oracle { concepts, mode } => Request::Oracle {
+                concepts,
+                mode: mode
+                    .as_ref()
+                    .map(oracle_mode_of)
+                    .transpose()?
+                    .unwrap_or_default(),
+            },
+            ClientMessage::Fork {} => Request::Fork,
+            ClientMessage::Unfork {} => Request::Unfork,
+            ClientMessage::Seek { step } => Request::Seek { step },
+            ClientMessage::Preview {
+                defender,
+                concept,
+                opponent,
+            } => Request::Preview {
+                defender,
+                concept,
+                opponent,
+            },
+            ClientMessage::Batch { episodes, seed } => Request::Batch { episodes, seed },
+        })
+    }
+}
+
+/// A new episode's `severity` field: a number in [0, `MAX_SEVERITY`].
+fn severity_of(value: &serde_json::Value) -> Result<f32, ServerMessage> {
+    let Some(x) = value.as_f64() else {
+        return Err(error(
+            ErrorCode::BadMessage,
+            format!("severity must be a number from 0 to {MAX_SEVERITY} (got {value})"),
+        ));
+    };
+    let game = GameConfig::sim().with_severity(x as f32);
+    match game.validate() {
+        Ok(()) => Ok(x as f32),
+        Err(e) => Err(error(
+            ErrorCode::OutOfRange,
+            format!("severity must be a number from 0 to {MAX_SEVERITY} (got {value}): {e}"),
+        )),
+    }
+}
+
+/// An oracle message's `mode` field: `corrective` or `overwrite`.
+fn oracle_mode_of(value: &serde_json::Value) -> Result<OracleMode, ServerMessage> {
+    match value.as_str() {
+        Some(s) => s
+            .parse()
+            .map_err(|e: String| error(ErrorCode::OutOfRange, format!("mode: {e}"))),
+        None => Err(error(
+            ErrorCode::BadMessage,
+            format!("mode must be \"corrective\" or \"overwrite\" (got {value})"),
+        )),
+    }
 }
 
 /// Playback commands.
@@ -486,8 +666,8 @@ pub fn concept_error(e: ConceptError) -> ServerMessage {
     error(code, e.to_string())
 }
 
-/// Parses one client message; the error is ready to send.
-pub fn parse_client(text: &str, max_bytes: usize) -> Result<ClientMessage, ServerMessage> {
+/// Parses one client message into a typed [`Request`]; the error is ready to send.
+pub fn parse_client(text: &str, max_bytes: usize) -> Result<Request, ServerMessage> {
     if text.len() > max_bytes {
         return Err(error(
             ErrorCode::TooLarge,
@@ -505,7 +685,9 @@ pub fn parse_client(text: &str, max_bytes: usize) -> Result<ClientMessage, Serve
             "a message is a JSON object with a \"type\" field",
         ));
     }
-    serde_json::from_str(text).map_err(|e| error(ErrorCode::BadMessage, e.to_string()))
+    let wire: ClientMessage =
+        serde_json::from_str(text).map_err(|e| error(ErrorCode::BadMessage, e.to_string()))?;
+    Request::from_wire(wire)
 }
 
 /// The protocol's JSON Schema (draft 2020-12), derived from the types above: its `$defs` hold
@@ -596,6 +778,87 @@ mod tests {
                 ..
             })
         ));
+    }
+
+    #[test]
+    fn free_json_fields_are_typed_at_the_boundary() {
+        let parse = |m: &str| parse_client(m, 4096);
+        match parse(r#"{"type":"override","concept":"strategy","value":"left"}"#) {
+            Ok(Request::Override {
+                defender: None,
+                value: ConceptValue::Strategy(intervene_sim::Strategy::Left),
+                mode: OverrideMode::Hold,
+                ..
+            }) => {}
+            other => panic!("{other:?}"),
+        }
+        match parse(r#"{"type":"override","concept":"range","opponent":1,"value":true}"#) {
+            Ok(Request::Override {
+                value: ConceptValue::Range(true),
+                opponent: Some(1),
+                ..
+            }) => {}
+            other => panic!("{other:?}"),
+        }
+        // A value of the wrong kind, or out of its bounds, never reaches the session.
+        for (m, concept) in [
+            (
+                r#"{"type":"override","concept":"strategy","value":3}"#,
+                "strategy",
+            ),
+            (
+                r#"{"type":"override","concept":"position","opponent":0,"value":3}"#,
+                "position",
+            ),
+        ] {
+            match parse(m) {
+                Err(ServerMessage::Error { code, message }) => {
+                    assert_eq!(code, ErrorCode::OutOfRange, "{m}");
+                    assert!(message.contains(concept), "{message}");
+                }
+                other => panic!("{m}: {other:?}"),
+            }
+        }
+        assert_eq!(
+            parse(r#"{"type":"new_episode","severity":1.5}"#).unwrap(),
+            Request::NewEpisode {
+                model: None,
+                profile: None,
+                severity: Some(1.5),
+                strategy: None,
+                seed: None
+            }
+        );
+        for (m, code) in [
+            (
+                r#"{"type":"new_episode","severity":9}"#,
+                ErrorCode::OutOfRange,
+            ),
+            (
+                r#"{"type":"new_episode","severity":"high"}"#,
+                ErrorCode::BadMessage,
+            ),
+            (
+                r#"{"type":"oracle","concepts":[],"mode":"sometimes"}"#,
+                ErrorCode::OutOfRange,
+            ),
+            (
+                r#"{"type":"oracle","concepts":[],"mode":1}"#,
+                ErrorCode::BadMessage,
+            ),
+        ] {
+            match parse(m) {
+                Err(ServerMessage::Error { code: c, .. }) => assert_eq!(c, code, "{m}"),
+                other => panic!("{m}: {other:?}"),
+            }
+        }
+        assert_eq!(
+            parse(r#"{"type":"oracle","concepts":["range"]}"#).unwrap(),
+            Request::Oracle {
+                concepts: vec![Concept::Range],
+                mode: OracleMode::Corrective
+            }
+        );
     }
 
     #[test]

@@ -8,9 +8,9 @@
 use crate::models::Model;
 use crate::overrides::Overrides;
 use crate::protocol::{
-    error, AgentView, ArenaInfo, BatchResult, ClientMessage, ControlAction, DefenderView,
-    EpisodeInfo, ErrorCode, Frame, Hello, Limits, ModelInfo, OutcomeView, OverrideState, Pane,
-    Preview, PreviewOption, ServerMessage, TwinView, PROTOCOL_VERSION,
+    error, AgentView, ArenaInfo, BatchResult, ControlAction, DefenderView, EpisodeInfo, ErrorCode,
+    Frame, Hello, Limits, ModelInfo, OutcomeView, OverrideMode, OverrideState, Pane, Preview,
+    PreviewOption, Request, ServerMessage, TwinView, PROTOCOL_VERSION,
 };
 use burn::tensor::Device;
 use intervene_policy::agent::{AgentStep, PolicyAgent, Sampling};
@@ -18,7 +18,7 @@ use intervene_policy::loss::ConceptErrors;
 use intervene_sim::config::MAX_SEVERITY;
 use intervene_sim::rng::{derive_seed, Rng};
 use intervene_sim::Named;
-use intervene_sim::{Action, ConceptValue, Env, GameConfig, OracleMode, StrategyChoice};
+use intervene_sim::{Action, Concept, ConceptValue, Env, GameConfig, OracleMode, StrategyChoice};
 use intervene_stats::paired_arms;
 use std::sync::Arc;
 
@@ -368,155 +368,29 @@ impl Session {
         })
     }
 
-    /// Handles one client message.
-    pub fn handle(&mut self, msg: ClientMessage) -> Reply {
+    /// Handles one client message (typed at the boundary: [`crate::protocol::parse_client`]).
+    pub fn handle(&mut self, msg: Request) -> Reply {
         match msg {
-            ClientMessage::NewEpisode {
+            Request::NewEpisode {
                 model,
                 profile,
                 severity,
                 strategy,
                 seed,
-            } => {
-                // Everything is checked before anything changes: a refused request leaves the
-                // session as it was.
-                if let Some(p) = profile
-                    .as_deref()
-                    .filter(|p| GameConfig::profile(p).is_err())
-                {
-                    return Reply::one(error(
-                        ErrorCode::OutOfRange,
-                        format!("unknown profile `{p}` (sim or real)"),
-                    ));
-                }
-                // A severity wins over the profile's (sim is 0, real 1).
-                let severity = match (severity, profile.as_deref()) {
-                    (Some(v), _) => match severity_of(&v) {
-                        Ok(s) => Some(s),
-                        Err(e) => return Reply::one(e),
-                    },
-                    (None, Some(p)) => GameConfig::profile(p).ok().map(|g| g.reality.severity),
-                    (None, None) => None,
-                };
-                let choice = match strategy.map(|s| s.parse::<StrategyChoice>()) {
-                    Some(Err(e)) => return Reply::one(error(ErrorCode::OutOfRange, e)),
-                    Some(Ok(c)) => Some(c),
-                    None => None,
-                };
-                if let Some(name) = model {
-                    match self.models.iter().position(|m| m.name == name) {
-                        Some(i) => {
-                            if i != self.model {
-                                self.overrides = Overrides::default();
-                            }
-                            self.model = i;
-                        }
-                        None => {
-                            return Reply::one(error(
-                                ErrorCode::OutOfRange,
-                                format!("unknown model `{name}`"),
-                            ))
-                        }
-                    }
-                }
-                if let Some(s) = severity {
-                    self.severity = s;
-                }
-                if let Some(c) = choice {
-                    self.choice = c;
-                }
-                let seed = seed.unwrap_or_else(|| self.seeds.next_u64() % 1_000_000);
-                self.playing = false;
-                self.begin(seed);
-                Reply {
-                    messages: self.opening(),
-                    batch: None,
-                }
-            }
-            ClientMessage::Control { action, speed } => {
-                if let Some(s) = speed {
-                    if !(s.is_finite() && s > 0.0 && s <= self.limits.max_speed) {
-                        return Reply::one(error(
-                            ErrorCode::OutOfRange,
-                            format!(
-                                "speed must lie in (0, {}] steps per second",
-                                self.limits.max_speed
-                            ),
-                        ));
-                    }
-                    self.speed = s;
-                }
-                match action {
-                    ControlAction::Play => {
-                        if self.finished() {
-                            return Reply::one(error(
-                                ErrorCode::Unsupported,
-                                "the episode has ended: start a new one to play",
-                            ));
-                        }
-                        self.playing = true;
-                        Reply::default()
-                    }
-                    ControlAction::Pause => {
-                        self.playing = false;
-                        Reply::default()
-                    }
-                    ControlAction::Step if self.finished() => {
-                        self.playing = false;
-                        Reply::one(error(
-                            ErrorCode::Unsupported,
-                            "the episode has ended; start a new one",
-                        ))
-                    }
-                    ControlAction::Step => {
-                        self.playing = false;
-                        Reply {
-                            messages: self.tick(),
-                            batch: None,
-                        }
-                    }
-                }
-            }
-            ClientMessage::Override {
+            } => self.new_episode(model, profile, severity, strategy, seed),
+            Request::Control { action, speed } => self.control(action, speed),
+            Request::Override {
                 defender,
-                concept,
                 opponent,
                 value,
                 mode,
-            } => {
-                let nd = self.model().teams.defenders;
-                let defenders: Vec<usize> = match defender {
-                    Some(d) if d >= nd => {
-                        return Reply::one(error(
-                            ErrorCode::OutOfRange,
-                            format!("defender {d} does not exist (0 to {})", nd - 1),
-                        ))
-                    }
-                    Some(d) => vec![d],
-                    None => (0..nd).collect(),
-                };
-                let value = match crate::protocol::override_value(concept, &value) {
-                    Ok(v) => v,
-                    Err(e) => return Reply::one(e),
-                };
-                let schema = self.model().policy.schema().clone();
-                match self.overrides.set(
-                    &schema,
-                    &defenders,
-                    value,
-                    opponent,
-                    mode.unwrap_or_default(),
-                ) {
-                    Ok(()) => Reply::one(self.override_state()),
-                    Err(e) => Reply::one(crate::protocol::concept_error(e)),
-                }
-            }
-            ClientMessage::Preview {
+            } => self.set_override(defender, opponent, value, mode),
+            Request::Preview {
                 defender,
                 concept,
                 opponent,
             } => Reply::one(self.preview(defender, concept, opponent)),
-            ClientMessage::ClearOverride {
+            Request::ClearOverride {
                 defender,
                 concept,
                 opponent,
@@ -524,109 +398,258 @@ impl Session {
                 self.overrides.clear(defender, concept, opponent);
                 Reply::one(self.override_state())
             }
-            ClientMessage::Oracle { concepts, mode } => {
-                let mode = match mode.as_ref().map(oracle_mode_of) {
-                    None => OracleMode::default(),
-                    Some(Ok(m)) => m,
-                    Some(Err(e)) => return Reply::one(e),
-                };
-                let have = &self.model().policy.config.concepts;
-                if let Some(c) = concepts.iter().find(|c| !have.contains(c)) {
-                    return Reply::one(error(
-                        ErrorCode::Unsupported,
-                        format!("this model has no {c} concept"),
-                    ));
+            Request::Oracle { concepts, mode } => self.set_oracle(concepts, mode),
+            Request::Fork => self.fork(),
+            Request::Unfork => self.unfork(),
+            Request::Seek { step } => self.seek(step),
+            Request::Batch { episodes, seed } => self.batch(episodes, seed),
+        }
+    }
+
+    /// `new_episode`: everything is checked before anything changes.
+    fn new_episode(
+        &mut self,
+        model: Option<String>,
+        profile: Option<String>,
+        severity: Option<f32>,
+        strategy: Option<String>,
+        seed: Option<u64>,
+    ) -> Reply {
+        // Everything is checked before anything changes: a refused request leaves the
+        // session as it was.
+        if let Some(p) = profile
+            .as_deref()
+            .filter(|p| GameConfig::profile(p).is_err())
+        {
+            return Reply::one(error(
+                ErrorCode::OutOfRange,
+                format!("unknown profile `{p}` (sim or real)"),
+            ));
+        }
+        // A severity wins over the profile's (sim is 0, real 1).
+        let severity = match (severity, profile.as_deref()) {
+            (Some(s), _) => Some(s),
+            (None, Some(p)) => GameConfig::profile(p).ok().map(|g| g.reality.severity),
+            (None, None) => None,
+        };
+        let choice = match strategy.map(|s| s.parse::<StrategyChoice>()) {
+            Some(Err(e)) => return Reply::one(error(ErrorCode::OutOfRange, e)),
+            Some(Ok(c)) => Some(c),
+            None => None,
+        };
+        if let Some(name) = model {
+            match self.models.iter().position(|m| m.name == name) {
+                Some(i) => {
+                    if i != self.model {
+                        self.overrides = Overrides::default();
+                    }
+                    self.model = i;
                 }
-                let mut concepts = concepts;
-                concepts.sort();
-                concepts.dedup();
-                self.overrides.oracle = concepts;
-                self.overrides.oracle_mode = mode;
-                Reply::one(self.override_state())
-            }
-            ClientMessage::Fork {} => {
-                if self.twin.is_some() {
-                    return Reply::one(error(
-                        ErrorCode::Unsupported,
-                        "already forked: unfork first",
-                    ));
-                }
-                if self.main.env.outcome().is_some() {
-                    return Reply::one(error(
-                        ErrorCode::Unsupported,
-                        "the episode has ended: start a new one to fork",
-                    ));
-                }
-                let step = self.main.env.steps();
-                self.twin = Some(Twin {
-                    track: self.main.plain_twin(),
-                    forked_at: step,
-                    diverged_at: None,
-                });
-                Reply {
-                    messages: vec![
-                        ServerMessage::Forked { step },
-                        ServerMessage::Frame(Box::new(self.frame(Pane::Main, true))),
-                        ServerMessage::Frame(Box::new(self.frame(Pane::Twin, true))),
-                    ],
-                    batch: None,
-                }
-            }
-            ClientMessage::Unfork {} => {
-                if self.twin.take().is_none() {
-                    return Reply::one(error(ErrorCode::Unsupported, "not forked"));
-                }
-                // The main pane's frame after it (it no longer carries `twin`), which also
-                // replaces any frame of the twin still on its way.
-                Reply {
-                    messages: vec![
-                        ServerMessage::Unforked {},
-                        ServerMessage::Frame(Box::new(self.frame(Pane::Main, true))),
-                    ],
-                    batch: None,
-                }
-            }
-            ClientMessage::Seek { step } => match self.history.get(step as usize) {
-                Some(f) => {
-                    self.playing = false;
-                    let mut f = f.clone();
-                    f.live = false;
-                    f.playing = false;
-                    Reply::one(ServerMessage::Frame(Box::new(f)))
-                }
-                None => Reply::one(error(
-                    ErrorCode::OutOfRange,
-                    format!("step {step} not recorded (0 to {})", self.history.len() - 1),
-                )),
-            },
-            ClientMessage::Batch { episodes, seed } => {
-                if episodes == 0 || episodes > self.limits.max_batch_episodes {
+                None => {
                     return Reply::one(error(
                         ErrorCode::OutOfRange,
-                        format!(
-                            "episodes must lie in 1..={}",
-                            self.limits.max_batch_episodes
-                        ),
-                    ));
-                }
-                let seed = seed.unwrap_or_else(|| self.seeds.next_u64() % 1_000_000);
-                let job = BatchJob {
-                    model: self.model().clone(),
-                    episode: self.episode,
-                    game: self.main.env.config().clone(),
-                    choice: self.choice,
-                    overrides: self.overrides.held(),
-                    episodes,
-                    seed,
-                };
-                Reply {
-                    messages: vec![ServerMessage::BatchProgress {
-                        done: 0,
-                        total: 2 * episodes,
-                    }],
-                    batch: Some(job),
+                        format!("unknown model `{name}`"),
+                    ))
                 }
             }
+        }
+        if let Some(s) = severity {
+            self.severity = s;
+        }
+        if let Some(c) = choice {
+            self.choice = c;
+        }
+        let seed = seed.unwrap_or_else(|| self.seeds.next_u64() % 1_000_000);
+        self.playing = false;
+        self.begin(seed);
+        Reply {
+            messages: self.opening(),
+            batch: None,
+        }
+    }
+
+    /// `control`: play, pause or step, at a speed.
+    fn control(&mut self, action: ControlAction, speed: Option<f64>) -> Reply {
+        if let Some(s) = speed {
+            if !(s.is_finite() && s > 0.0 && s <= self.limits.max_speed) {
+                return Reply::one(error(
+                    ErrorCode::OutOfRange,
+                    format!(
+                        "speed must lie in (0, {}] steps per second",
+                        self.limits.max_speed
+                    ),
+                ));
+            }
+            self.speed = s;
+        }
+        match action {
+            ControlAction::Play => {
+                if self.finished() {
+                    return Reply::one(error(
+                        ErrorCode::Unsupported,
+                        "the episode has ended: start a new one to play",
+                    ));
+                }
+                self.playing = true;
+                Reply::default()
+            }
+            ControlAction::Pause => {
+                self.playing = false;
+                Reply::default()
+            }
+            ControlAction::Step if self.finished() => {
+                self.playing = false;
+                Reply::one(error(
+                    ErrorCode::Unsupported,
+                    "the episode has ended; start a new one",
+                ))
+            }
+            ControlAction::Step => {
+                self.playing = false;
+                Reply {
+                    messages: self.tick(),
+                    batch: None,
+                }
+            }
+        }
+    }
+
+    /// `override`: force a concept value of one defender or all.
+    fn set_override(
+        &mut self,
+        defender: Option<usize>,
+        opponent: Option<usize>,
+        value: ConceptValue,
+        mode: OverrideMode,
+    ) -> Reply {
+        let nd = self.model().teams.defenders;
+        let defenders: Vec<usize> = match defender {
+            Some(d) if d >= nd => {
+                return Reply::one(error(
+                    ErrorCode::OutOfRange,
+                    format!("defender {d} does not exist (0 to {})", nd - 1),
+                ))
+            }
+            Some(d) => vec![d],
+            None => (0..nd).collect(),
+        };
+        let schema = self.model().policy.schema().clone();
+        match self
+            .overrides
+            .set(&schema, &defenders, value, opponent, mode)
+        {
+            Ok(()) => Reply::one(self.override_state()),
+            Err(e) => Reply::one(crate::protocol::concept_error(e)),
+        }
+    }
+
+    /// `oracle`: let the oracle watch these concept groups.
+    fn set_oracle(&mut self, concepts: Vec<Concept>, mode: OracleMode) -> Reply {
+        let have = &self.model().policy.config.concepts;
+        if let Some(c) = concepts.iter().find(|c| !have.contains(c)) {
+            return Reply::one(error(
+                ErrorCode::Unsupported,
+                format!("this model has no {c} concept"),
+            ));
+        }
+        let mut concepts = concepts;
+        concepts.sort();
+        concepts.dedup();
+        self.overrides.oracle = concepts;
+        self.overrides.oracle_mode = mode;
+        Reply::one(self.override_state())
+    }
+
+    /// `fork`: twins from the present step.
+    fn fork(&mut self) -> Reply {
+        if self.twin.is_some() {
+            return Reply::one(error(
+                ErrorCode::Unsupported,
+                "already forked: unfork first",
+            ));
+        }
+        if self.main.env.outcome().is_some() {
+            return Reply::one(error(
+                ErrorCode::Unsupported,
+                "the episode has ended: start a new one to fork",
+            ));
+        }
+        let step = self.main.env.steps();
+        self.twin = Some(Twin {
+            track: self.main.plain_twin(),
+            forked_at: step,
+            diverged_at: None,
+        });
+        Reply {
+            messages: vec![
+                ServerMessage::Forked { step },
+                ServerMessage::Frame(Box::new(self.frame(Pane::Main, true))),
+                ServerMessage::Frame(Box::new(self.frame(Pane::Twin, true))),
+            ],
+            batch: None,
+        }
+    }
+
+    /// `unfork`: drop the twin.
+    fn unfork(&mut self) -> Reply {
+        if self.twin.take().is_none() {
+            return Reply::one(error(ErrorCode::Unsupported, "not forked"));
+        }
+        // The main pane's frame after it (it no longer carries `twin`), which also
+        // replaces any frame of the twin still on its way.
+        Reply {
+            messages: vec![
+                ServerMessage::Unforked {},
+                ServerMessage::Frame(Box::new(self.frame(Pane::Main, true))),
+            ],
+            batch: None,
+        }
+    }
+
+    /// `seek`: show a recorded step.
+    fn seek(&mut self, step: u32) -> Reply {
+        match self.history.get(step as usize) {
+            Some(f) => {
+                self.playing = false;
+                let mut f = f.clone();
+                f.live = false;
+                f.playing = false;
+                Reply::one(ServerMessage::Frame(Box::new(f)))
+            }
+            None => Reply::one(error(
+                ErrorCode::OutOfRange,
+                format!("step {step} not recorded (0 to {})", self.history.len() - 1),
+            )),
+        }
+    }
+
+    /// `batch`: N episodes with and without the intervention, off the session's task.
+    fn batch(&mut self, episodes: u64, seed: Option<u64>) -> Reply {
+        if episodes == 0 || episodes > self.limits.max_batch_episodes {
+            return Reply::one(error(
+                ErrorCode::OutOfRange,
+                format!(
+                    "episodes must lie in 1..={}",
+                    self.limits.max_batch_episodes
+                ),
+            ));
+        }
+        let seed = seed.unwrap_or_else(|| self.seeds.next_u64() % 1_000_000);
+        let job = BatchJob {
+            model: self.model().clone(),
+            episode: self.episode,
+            game: self.main.env.config().clone(),
+            choice: self.choice,
+            overrides: self.overrides.held(),
+            episodes,
+            seed,
+        };
+        Reply {
+            messages: vec![ServerMessage::BatchProgress {
+                done: 0,
+                total: 2 * episodes,
+            }],
+            batch: Some(job),
         }
     }
 
@@ -758,38 +781,6 @@ impl Session {
     /// The current episode's seed.
     pub fn seed(&self) -> u64 {
         self.main.env.seed()
-    }
-}
-
-/// A `severity` field's value: a finite number in [0, [`MAX_SEVERITY`]], checked as the game
-/// config checks `reality.severity`.
-fn severity_of(value: &serde_json::Value) -> Result<f32, ServerMessage> {
-    let Some(x) = value.as_f64() else {
-        return Err(error(
-            ErrorCode::BadMessage,
-            format!("severity must be a number from 0 to {MAX_SEVERITY} (got {value})"),
-        ));
-    };
-    let game = GameConfig::sim().with_severity(x as f32);
-    match game.validate() {
-        Ok(()) => Ok(x as f32),
-        Err(e) => Err(error(
-            ErrorCode::OutOfRange,
-            format!("severity must be a number from 0 to {MAX_SEVERITY} (got {value}): {e}"),
-        )),
-    }
-}
-
-/// An oracle message's `mode` field: `corrective` or `overwrite`.
-fn oracle_mode_of(value: &serde_json::Value) -> Result<OracleMode, ServerMessage> {
-    match value.as_str() {
-        Some(s) => s
-            .parse()
-            .map_err(|e: String| error(ErrorCode::OutOfRange, format!("mode: {e}"))),
-        None => Err(error(
-            ErrorCode::BadMessage,
-            format!("mode must be \"corrective\" or \"overwrite\" (got {value})"),
-        )),
     }
 }
 

@@ -13,7 +13,7 @@
 //! Close codes: 1001 on shutdown, 1007 on invalid UTF-8, 1009 on a message beyond the hard cap.
 
 use crate::error::ApiError;
-use crate::protocol::{error, parse_client, ClientMessage, ErrorCode, Limits, Pane, ServerMessage};
+use crate::protocol::{error, parse_client, ErrorCode, Limits, Pane, Request, ServerMessage};
 use crate::rerun_log::RerunLog;
 use crate::server::AppState;
 use crate::session::{BatchJob, Session, SessionLimits};
@@ -256,7 +256,7 @@ impl Live {
                 return Flow::Go;
             }
         };
-        if matches!(msg, ClientMessage::Batch { .. }) && self.batch_running.load(Ordering::SeqCst) {
+        if matches!(msg, Request::Batch { .. }) && self.batch_running.load(Ordering::SeqCst) {
             self.send(&error(
                 ErrorCode::Busy,
                 "a batch comparison is already running",

@@ -9,7 +9,7 @@
 //!   `INTERVENE_BLESS=1 cargo test --release --workspace --test protocol_fixtures`.
 
 use intervene_dashboard::models::load_models;
-use intervene_dashboard::protocol::{self, ClientMessage, ErrorCode, Limits, ServerMessage};
+use intervene_dashboard::protocol::{self, ErrorCode, Limits, Request, ServerMessage};
 use intervene_dashboard::session::{Session, SessionLimits};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
@@ -101,7 +101,7 @@ fn the_server_fixtures_are_what_a_real_session_sends() {
         max_speed: 30.0,
     };
     let mut s = Session::new("fixture".into(), models, device.clone(), limits, 7);
-    let msg = |text: &str| -> ClientMessage { protocol::parse_client(text, 4096).unwrap() };
+    let msg = |text: &str| -> Request { protocol::parse_client(text, 4096).unwrap() };
     let mut sent: Vec<(&str, ServerMessage)> = Vec::new();
     sent.push((
         "hello",
@@ -135,11 +135,13 @@ fn the_server_fixtures_are_what_a_real_session_sends() {
         r#"{"type":"preview","defender":0,"concept":"range","opponent":1}"#,
     );
     sent.push(("preview-range", r.messages.into_iter().next().unwrap()));
-    let r = reply(
-        &mut s,
+    // A value out of its bounds is refused at the boundary, as the WebSocket task sends it.
+    let refused = protocol::parse_client(
         r#"{"type":"override","defender":0,"concept":"position","opponent":0,"value":3}"#,
-    );
-    sent.push(("error-out-of-range", r.messages.into_iter().next().unwrap()));
+        4096,
+    )
+    .expect_err("a position of 3 is out of [-1, 1]");
+    sent.push(("error-out-of-range", refused));
     let r = reply(&mut s, r#"{"type":"fork"}"#);
     sent.push(("forked", r.messages.into_iter().next().unwrap()));
     let r = reply(&mut s, r#"{"type":"control","action":"step"}"#);
