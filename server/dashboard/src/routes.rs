@@ -101,12 +101,16 @@ async fn export_handler(
         .cloned()
         .ok_or_else(|| ApiError::NotFound("no such session".into()))?;
     let export = tokio::task::spawn_blocking(move || -> Result<Export, ApiError> {
-        let s = session.lock().expect("session lock");
-        let seed = s.seed();
+        // A copy of the episode so far, taken under the session's lock and encoded after it is
+        // released, so that the session goes on stepping while a long episode is encoded.
+        let (seed, info, history) = {
+            let s = session.lock().expect("session lock");
+            (s.seed(), s.episode_info(), s.history().to_vec())
+        };
         match file.as_str() {
             "export.jsonl" => {
                 let mut out = String::new();
-                for f in s.history() {
+                for f in &history {
                     let m = ServerMessage::Frame(Box::new(f.clone()));
                     out.push_str(&serde_json::to_string(&m).expect("frames serialise"));
                     out.push('\n');
@@ -118,14 +122,14 @@ async fn export_handler(
                 })
             }
             "export.rrd" => {
-                let ServerMessage::Episode(info) = s.episode_info() else {
+                let ServerMessage::Episode(info) = info else {
                     unreachable!("an episode message")
                 };
                 let actions: Vec<String> = intervene_sim::Action::ALL
                     .iter()
                     .map(|a| a.name().to_string())
                     .collect();
-                let bytes = episode_rrd(&info, s.history(), &actions)
+                let bytes = episode_rrd(&info, &history, &actions)
                     .map_err(|e| ApiError::Internal(format!("encoding the .rrd: {e:#}")))?;
                 Ok(Export {
                     bytes,

@@ -220,8 +220,9 @@ impl Live {
         }
     }
 
-    /// `hello` and the opening messages of the first episode.
-    fn open(&self) {
+    /// `hello` and the opening messages of the first episode, built (and logged to Rerun) on
+    /// the blocking pool like every other step of the game and the model.
+    async fn open(&self) {
         let c = &self.state.config;
         let limits = Limits {
             max_message_bytes: c.max_message_bytes,
@@ -229,13 +230,26 @@ impl Live {
             max_batch_episodes: c.max_batch_episodes,
             max_speed: c.max_speed,
         };
-        let s = self.session.lock().expect("session lock");
-        self.send(&s.hello(limits));
-        let opening = s.opening();
-        if let Some(r) = &self.state.rerun {
-            log_to_rerun(r, &self.prefix, &s, &opening);
-        }
-        opening.iter().for_each(|m| self.send(m));
+        let (session, state, prefix) = (
+            self.session.clone(),
+            self.state.clone(),
+            self.prefix.clone(),
+        );
+        let Ok(messages) = tokio::task::spawn_blocking(move || {
+            let s = session.lock().expect("session lock");
+            let mut out = vec![s.hello(limits)];
+            let opening = s.opening();
+            if let Some(r) = &state.rerun {
+                log_to_rerun(r, &prefix, &s, &opening);
+            }
+            out.extend(opening);
+            out
+        })
+        .await
+        else {
+            return;
+        };
+        messages.iter().for_each(|m| self.send(m));
     }
 
     /// Handles one text message (and records the playback speed after it).
@@ -405,7 +419,7 @@ async fn run_session(socket: WebSocket, state: Arc<AppState>, slot: OwnedSemapho
         batch_running: Arc::default(),
         cancel_batch: Arc::default(),
     };
-    live.open();
+    live.open().await;
 
     let mut playback = ticker(speed);
     let mut shutdown = state.shutdown.clone();
