@@ -170,6 +170,11 @@ fn quantile_sorted(sorted: &[f64], q: f64) -> f64 {
     let pos = q * (sorted.len() - 1) as f64;
     let lo = pos.floor() as usize;
     let hi = pos.ceil() as usize;
+    // Equal neighbours (infinite ones included, where inf - inf would be NaN) need no
+    // interpolation.
+    if sorted[lo] == sorted[hi] {
+        return sorted[lo];
+    }
     sorted[lo] + (sorted[hi] - sorted[lo]) * (pos - lo as f64)
 }
 
@@ -705,6 +710,14 @@ mod tests {
         // [2.5, 97.5]) = [0.26667, 0.60833].
         close(a.low, 0.266_67, 0.01);
         close(a.high, 0.608_33, 0.01);
+        // An unbounded statistic gives an unbounded end, not NaN.
+        let ratio = bootstrap(
+            &[&[0.1, 0.2, 0.3], &[0.5, 0.5, 0.6]],
+            |g| std_dev(&g[0]) / std_dev(&g[1]).max(0.0),
+            2000,
+            5,
+        );
+        assert!(ratio.high.is_infinite() && !ratio.low.is_nan(), "{ratio:?}");
         // A constant arm has a point interval.
         let c = bootstrap(&[&[0.5, 0.5, 0.5]], |g| mean(&g[0]), 100, 1);
         assert_eq!((c.low, c.high), (0.5, 0.5));
