@@ -260,19 +260,15 @@ pub fn eval(req: EvalRequest) -> Result<()> {
         let model = policy.config.clone();
         let teams = model.teams();
         let spec = |oracle: Vec<Concept>| EvalSpec {
-            game: req.game.clone(),
-            teams,
             strategy: req.strategy,
-            episodes: req.episodes,
-            seed: req.seed,
             oracle,
             oracle_mode: req.oracle_mode,
-            budget: None,
             sampling: if req.greedy {
                 Sampling::Greedy
             } else {
                 Sampling::Sample
             },
+            ..EvalSpec::new(req.game.clone(), teams, req.episodes, req.seed)
         };
         let plain = evaluate(&policy, &spec(Vec::new()), &req.device)?;
         let mut intervened = Vec::new();

@@ -12,9 +12,9 @@ use crate::verdict::{self, Claim};
 use anyhow::Result;
 use burn::tensor::Device;
 use intervene_plot::{write_figure, Chart, Series};
-use intervene_policy::agent::{Budget, BudgetPick, Sampling};
+use intervene_policy::agent::{Budget, BudgetPick};
 use intervene_policy::ConceptPolicy;
-use intervene_sim::{GameConfig, OracleMode, StrategyChoice};
+use intervene_sim::GameConfig;
 use intervene_stats::seeds;
 use intervene_train::{evaluate, EvalSpec};
 use serde::Serialize;
@@ -61,15 +61,14 @@ pub fn budget_curves(
                 let mut win_rate: Vec<Vec<f64>> = Vec::new();
                 for (_, policy) in checkpoints {
                     let spec = |budget: Option<Budget>, episodes, seed| EvalSpec {
-                        game: game.clone().with_frame(policy.config.observation_frame),
-                        teams: policy.config.teams(),
-                        strategy: StrategyChoice::Sampled,
-                        episodes,
-                        seed,
                         oracle: policy.config.concepts.clone(),
-                        oracle_mode: OracleMode::Corrective,
-                        sampling: Sampling::Sample,
                         budget,
+                        ..EvalSpec::new(
+                            game.clone().with_frame(policy.config.observation_frame),
+                            policy.config.teams(),
+                            episodes,
+                            seed,
+                        )
                     };
                     // Calibration: the plain model's miss rates (no oracle).
                     let mut calib = spec(None, 200, calibration_seed);

@@ -5,9 +5,8 @@ use crate::format::mean_std;
 use crate::runs::{Run, CONCEPT_ABLATIONS, FRAME_ABLATIONS, VARIANTS};
 use crate::StudyRequest;
 use anyhow::Result;
-use intervene_policy::agent::Sampling;
 use intervene_policy::load_policy;
-use intervene_sim::{Concept, GameConfig, OracleMode, StrategyChoice};
+use intervene_sim::{Concept, GameConfig};
 use intervene_stats::paired_arms;
 use intervene_train::RunDir;
 use intervene_train::{evaluate, EvalSpec};
@@ -60,15 +59,13 @@ pub(crate) fn eval_spec(
     oracle: Vec<Concept>,
 ) -> EvalSpec {
     EvalSpec {
-        game: game.clone().with_frame(model.observation_frame),
-        teams: model.teams(),
-        strategy: StrategyChoice::Sampled,
-        episodes: req.episodes,
-        seed: req.seed,
         oracle,
-        oracle_mode: OracleMode::Corrective,
-        sampling: Sampling::Sample,
-        budget: None,
+        ..EvalSpec::new(
+            game.clone().with_frame(model.observation_frame),
+            model.teams(),
+            req.episodes,
+            req.seed,
+        )
     }
 }
 

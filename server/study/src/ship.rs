@@ -4,9 +4,8 @@
 use crate::runs::{Run, VARIANTS};
 use anyhow::{Context, Result};
 use burn::tensor::Device;
-use intervene_policy::agent::Sampling;
 use intervene_policy::load_policy;
-use intervene_sim::{GameConfig, OracleMode, StrategyChoice};
+use intervene_sim::GameConfig;
 use intervene_train::RunDir;
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -47,17 +46,12 @@ pub(crate) fn seed_choice(
     for run in candidates {
         let dir = RunDir::new(&run.dir).policy_dir()?;
         let policy = load_policy(&dir, device)?;
-        let spec = intervene_train::EvalSpec {
-            game: GameConfig::profile("sim")?.with_frame(policy.config.observation_frame),
-            teams: policy.config.teams(),
-            strategy: StrategyChoice::Sampled,
+        let spec = intervene_train::EvalSpec::new(
+            GameConfig::profile("sim")?.with_frame(policy.config.observation_frame),
+            policy.config.teams(),
             episodes,
-            seed: SEED_CHOICE_SEED,
-            oracle: Vec::new(),
-            oracle_mode: OracleMode::Corrective,
-            sampling: Sampling::Sample,
-            budget: None,
-        };
+            SEED_CHOICE_SEED,
+        );
         let report = intervene_train::evaluate(&policy, &spec, device)?;
         scores.insert(run.seed, report.win_rate.rate);
     }

@@ -227,23 +227,24 @@ fn run_jobs(req: &SweepRequest, models: &[SweepModel], jobs: &[Job]) -> Result<V
             .expect("valid template"),
     );
     let spec = |job: &Job| EvalSpec {
-        game: GameConfig::sim().with_severity(req.severities[job.severity]),
-        teams: models[job.model].teams,
         strategy: req.strategy,
-        episodes: req.episodes,
-        seed: req.seed,
         oracle: if job.intervened {
             models[job.model].policy.config.concepts.clone()
         } else {
             Vec::new()
         },
         oracle_mode: req.oracle_mode,
-        budget: None,
         sampling: if req.greedy {
             Sampling::Greedy
         } else {
             Sampling::Sample
         },
+        ..EvalSpec::new(
+            GameConfig::sim().with_severity(req.severities[job.severity]),
+            models[job.model].teams,
+            req.episodes,
+            req.seed,
+        )
     };
     let threads = std::thread::available_parallelism()
         .map_or(1, |n| n.get())

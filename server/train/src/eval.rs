@@ -41,6 +41,24 @@ pub struct EvalSpec {
     pub budget: Option<Budget>,
 }
 
+impl EvalSpec {
+    /// `episodes` episodes of `game` from `seed`: sampled attackers and actions, no oracle (its
+    /// mode the paper's corrective one), no budget; change the rest with struct update syntax.
+    pub fn new(game: GameConfig, teams: Teams, episodes: u64, seed: u64) -> Self {
+        Self {
+            game,
+            teams,
+            strategy: StrategyChoice::Sampled,
+            episodes,
+            seed,
+            oracle: Vec::new(),
+            oracle_mode: OracleMode::Corrective,
+            sampling: Sampling::Sample,
+            budget: None,
+        }
+    }
+}
+
 /// Results of one evaluation.
 #[derive(Clone, Debug, Serialize)]
 pub struct EvalReport {

@@ -24,9 +24,7 @@ use burn::optim::record::OptimizerRecord;
 use burn::optim::AdamConfig;
 use burn::tensor::Device;
 use intervene_plot::write_figure;
-use intervene_policy::agent::Sampling;
 use intervene_policy::{load_policy, save_policy, ConceptPolicy};
-use intervene_sim::StrategyChoice;
 use serde::{Deserialize, Serialize};
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -174,17 +172,12 @@ fn select_best(dir: &Path, ppo: &Ppo, best: &mut Option<f64>, device: &Device) -
 
 /// The evaluation that picks the best checkpoint: the training game, sampled strategies, fixed seeds.
 fn selection_spec(cfg: &TrainConfig) -> Result<EvalSpec> {
-    Ok(EvalSpec {
-        game: cfg.game.clone(),
-        teams: cfg.teams().map_err(anyhow::Error::msg)?,
-        strategy: StrategyChoice::Sampled,
-        episodes: cfg.eval_episodes,
-        seed: SELECTION_SEED,
-        oracle: Vec::new(),
-        oracle_mode: Default::default(),
-        sampling: Sampling::Sample,
-        budget: None,
-    })
+    Ok(EvalSpec::new(
+        cfg.game.clone(),
+        cfg.teams().map_err(anyhow::Error::msg)?,
+        cfg.eval_episodes,
+        SELECTION_SEED,
+    ))
 }
 
 fn save_checkpoint(dir: &Path, ppo: &Ppo, best: Option<f64>) -> Result<()> {
