@@ -67,6 +67,28 @@ fn arm_figures(arm: &str, seeds: &[u64], values: Vec<f64>, seed: u64) -> ArmFigu
     }
 }
 
+/// One arm's table row: its mean over seeds with the interval, then each seed's figure (with a
+/// sign where the figure is a position).
+fn write_row(md: &mut String, a: &ArmFigures, signed: bool) {
+    let f = |v: f64| {
+        if signed {
+            format!("{v:+.3}")
+        } else {
+            format!("{v:.3}")
+        }
+    };
+    let per_seed: Vec<String> = a.values.iter().map(|&v| f(v)).collect();
+    let _ = writeln!(
+        md,
+        "| {} | {} [{}, {}] | {} |",
+        a.arm,
+        f(a.mean.value),
+        f(a.mean.low),
+        f(a.mean.high),
+        per_seed.join(", ")
+    );
+}
+
 fn mean_of(xs: &[f64]) -> f64 {
     seeds::mean(xs)
 }
@@ -127,18 +149,7 @@ pub fn figure4(
         for ((label, _), per_seed) in arms.iter().zip(&tallies) {
             let values: Vec<f64> = per_seed.iter().map(|t| mean_of(&t.x_by_episode)).collect();
             let a = arm_figures(label, &seeds, values, seed ^ 0x5);
-            let _ = writeln!(
-                md,
-                "| {label} | {:+.3} [{:+.3}, {:+.3}] | {} |",
-                a.mean.value,
-                a.mean.low,
-                a.mean.high,
-                a.values
-                    .iter()
-                    .map(|v| format!("{v:+.3}"))
-                    .collect::<Vec<_>>()
-                    .join(", ")
-            );
+            write_row(&mut md, &a, true);
             fig.strategy_mean_x.push(a);
             // Per step: each seed's mean over its running episodes, then over seeds.
             let steps = per_seed
@@ -224,18 +235,7 @@ pub fn figure4(
                 .map(|t| mean_of(&t.tag_by_episode))
                 .collect();
             let a = arm_figures(label, &seeds, values, seed ^ 0x7);
-            let _ = writeln!(
-                md,
-                "| {label} | {:.3} [{:.3}, {:.3}] | {} |",
-                a.mean.value,
-                a.mean.low,
-                a.mean.high,
-                a.values
-                    .iter()
-                    .map(|v| format!("{v:.3}"))
-                    .collect::<Vec<_>>()
-                    .join(", ")
-            );
+            write_row(&mut md, &a, false);
             fig.range_p_tag.push(a);
         }
         fig.claims.push(Claim::paired(
@@ -268,18 +268,7 @@ pub fn figure4(
         for ((label, _), per_seed) in target_arms.iter().zip(&tallies) {
             let values: Vec<f64> = per_seed.iter().map(|t| t.win_rate().rate).collect();
             let a = arm_figures(label, &seeds, values, seed ^ 0x9);
-            let _ = writeln!(
-                md,
-                "| {label} | {:.3} [{:.3}, {:.3}] | {} |",
-                a.mean.value,
-                a.mean.low,
-                a.mean.high,
-                a.values
-                    .iter()
-                    .map(|v| format!("{v:.3}"))
-                    .collect::<Vec<_>>()
-                    .join(", ")
-            );
+            write_row(&mut md, &a, false);
             fig.target_win_rate.push(a);
         }
         md.push('\n');
