@@ -240,15 +240,18 @@ pub fn train_all(req: &TrainPlan, stop: &AtomicBool) -> Result<(usize, usize)> {
                 working.fetch_sub(1, Ordering::SeqCst);
             });
         }
-        // Forwards a stop to the running children; ends when every worker has.
+        // Forwards a stop to every running child once, a child that a worker started just as
+        // the stop came included; ends when every worker has.
         s.spawn(|| {
-            let mut forwarded = false;
+            let mut signalled: Vec<u32> = Vec::new();
             while working.load(Ordering::SeqCst) > 0 {
-                if stop.load(Ordering::SeqCst) && !forwarded {
-                    for pid in children.lock().unwrap_or_else(|e| e.into_inner()).iter() {
-                        terminate(*pid);
+                if stop.load(Ordering::SeqCst) {
+                    for &pid in children.lock().unwrap_or_else(|e| e.into_inner()).iter() {
+                        if !signalled.contains(&pid) {
+                            terminate(pid);
+                            signalled.push(pid);
+                        }
                     }
-                    forwarded = true;
                 }
                 std::thread::sleep(std::time::Duration::from_millis(100));
             }
