@@ -89,10 +89,6 @@ fn write_row(md: &mut String, a: &ArmFigures, signed: bool) {
     );
 }
 
-fn mean_of(xs: &[f64]) -> f64 {
-    seeds::mean(xs)
-}
-
 /// Plays every arm on every seed; `forced` per arm.
 fn arms_by_seed(
     models: &[(u64, ConceptPolicy)],
@@ -147,7 +143,10 @@ pub fn figure4(
         );
         let mut series = Vec::new();
         for ((label, _), per_seed) in arms.iter().zip(&tallies) {
-            let values: Vec<f64> = per_seed.iter().map(|t| mean_of(&t.x_by_episode)).collect();
+            let values: Vec<f64> = per_seed
+                .iter()
+                .map(|t| seeds::mean(&t.x_by_episode))
+                .collect();
             let a = arm_figures(label, &seeds, values, seed ^ 0x5);
             write_row(&mut md, &a, true);
             fig.strategy_mean_x.push(a);
@@ -232,7 +231,7 @@ pub fn figure4(
         for ((label, _), per_seed) in range_arms.iter().zip(&tallies) {
             let values: Vec<f64> = per_seed
                 .iter()
-                .map(|t| mean_of(&t.tag_by_episode))
+                .map(|t| seeds::mean(&t.tag_by_episode))
                 .collect();
             let a = arm_figures(label, &seeds, values, seed ^ 0x7);
             write_row(&mut md, &a, false);

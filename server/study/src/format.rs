@@ -111,6 +111,16 @@ pub fn concept_cells(errors: &std::collections::BTreeMap<Concept, f64>) -> Strin
         .collect()
 }
 
+/// A resampling seed from words (FNV-1a over their bytes from `start`): the same for the same
+/// words on every run and platform, so each claim or cell gets a stream of its own.
+pub(crate) fn words_seed(start: u64, words: &[&str]) -> u64 {
+    let mut h = start;
+    for b in words.iter().flat_map(|w| w.bytes()) {
+        h = (h ^ b as u64).wrapping_mul(0x0100_0000_01b3);
+    }
+    h
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

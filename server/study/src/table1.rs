@@ -51,11 +51,7 @@ pub struct CellSummary {
 
 /// The seed of a cell's resampling (the same every run).
 fn cell_seed(teams: &str, profile: &str, variant: &str) -> u64 {
-    let mut h: u64 = 0x7ab1_e001;
-    for b in teams.bytes().chain(profile.bytes()).chain(variant.bytes()) {
-        h = (h ^ b as u64).wrapping_mul(0x0100_0000_01b3);
-    }
-    h
+    crate::format::words_seed(0x7ab1_e001, &[teams, profile, variant])
 }
 
 /// Every cell's summaries.

@@ -106,13 +106,7 @@ pub struct Claim {
 
 /// The seed of the resampling of claim `i` (each claim its own stream, the same every run).
 fn claim_seed(claim: &str, setup: &str) -> u64 {
-    // FNV-1a over the claim's words: stable across runs and platforms.
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for b in claim.bytes().chain(setup.bytes()) {
-        h ^= b as u64;
-        h = h.wrapping_mul(0x0100_0000_01b3);
-    }
-    h
+    crate::format::words_seed(0xcbf2_9ce4_8422_2325, &[claim, setup])
 }
 
 fn arm(name: &str, seeds: &[u64], values: &[f64], seed: u64) -> Arm {
