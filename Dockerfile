@@ -10,8 +10,8 @@
 FROM rust:1.95-bookworm AS build
 WORKDIR /src
 COPY . .
-# CPU only (`--no-default-features` leaves out the wgpu backend and its 27 minutes of build).
-RUN cargo build --release --locked -p intervene-cli --no-default-features
+# CPU only: `intervene-cli` leaves out burn's wgpu backend unless built with `--features gpu`.
+RUN cargo build --release --locked -p intervene-cli
 
 FROM debian:bookworm-slim
 RUN useradd --system --create-home --home-dir /home/intervene intervene

@@ -37,6 +37,8 @@ fn every_subcommand_has_help() {
         "serve",
         "study",
         "export",
+        "blame",
+        "replay",
     ] {
         assert!(stdout(&top).contains(sub), "{sub} listed");
         let o = intervene(&[sub, "--help"]);
@@ -683,6 +685,8 @@ fn study_writes_table1_and_figure3_from_runs_over_seeds() {
         "budget.md",
         "budget.svg",
         "budget.png",
+        "blame.md",
+        "blame.json",
     ] {
         let len = std::fs::metadata(out.join(file)).map_or(0, |m| m.len());
         assert!(len > 0, "study wrote no {file}");
@@ -715,6 +719,29 @@ fn study_writes_table1_and_figure3_from_runs_over_seeds() {
         fig4.contains("Range") && fig4.contains("Target") && fig4.contains("Strategy"),
         "{fig4}"
     );
+    // Blame over the hard seeds: two of 2v2, one of 3v3, on both profiles.
+    let blame = std::fs::read_to_string(out.join("blame.md")).unwrap();
+    for want in [
+        "| hard 2v2 | `sim` |",
+        "| hard 2v2 | `real` |",
+        "| hard 3v3 | `real` |",
+    ] {
+        assert!(blame.contains(want), "blame.md lacks {want}:\n{blame}");
+    }
+    let blamed: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("blame.json")).unwrap()).unwrap();
+    let real2 = blamed
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|c| c["model"] == "hard 2v2" && c["profile"] == "real")
+        .unwrap();
+    assert_eq!(real2["seeds"], serde_json::json!([1, 2]));
+    assert!(real2["lost"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .all(|l| l.as_u64().unwrap() > 0));
     // The README's section comes from summary.md, and nothing around it changes.
     let summary = std::fs::read_to_string(out.join("summary.md")).unwrap();
     assert!(
@@ -1051,4 +1078,109 @@ fn export_writes_safetensors_beside_the_config_and_refuses_a_missing_checkpoint(
         "{}",
         stderr(&o)
     );
+}
+
+#[test]
+fn every_correction_blame_reports_replays_to_a_win_and_the_uncorrected_replay_loses() {
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let hard = root.join("assets/models/hard-2v2");
+    let hard = hard.to_str().unwrap();
+    let base = root.join("assets/models/base-2v2");
+    let json = scratch("blame.json");
+    let md = scratch("blame.md");
+    let o = intervene(&[
+        "blame",
+        "--checkpoint",
+        hard,
+        "--profile",
+        "real",
+        "-n",
+        "8",
+        "--seed",
+        "2027",
+        "--json",
+        json.to_str().unwrap(),
+        "--markdown",
+        md.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(
+        stdout(&o).contains("lost; one correction rescues"),
+        "{}",
+        stdout(&o)
+    );
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let episodes = report["episodes"].as_array().unwrap();
+    assert_eq!(episodes.len(), 8);
+    let markdown = std::fs::read_to_string(&md).unwrap();
+    assert!(markdown.contains("lost episodes rescued by"), "{markdown}");
+    let replay = |seed: &str, corrections: &[&str]| -> serde_json::Value {
+        let mut args = vec![
+            "replay",
+            "--checkpoint",
+            hard,
+            "--profile",
+            "real",
+            "--episode-seed",
+            seed,
+        ];
+        for c in corrections {
+            args.extend(["--correct", c]);
+        }
+        let o = intervene(&args);
+        assert!(o.status.success(), "{}", stderr(&o));
+        serde_json::from_str(&stdout(&o)).unwrap()
+    };
+    let (mut lost, mut checked) = (0, 0);
+    for e in episodes {
+        let seed = e["seed"].as_u64().unwrap().to_string();
+        let plain = replay(&seed, &[]);
+        assert_eq!(plain["outcome"], e["outcome"], "seed {seed}");
+        assert_eq!(plain["length"], e["length"], "seed {seed}");
+        if e["outcome"] != "fort_reached" {
+            assert!(e["corrections"].as_array().unwrap().is_empty());
+            continue;
+        }
+        lost += 1;
+        assert_eq!(plain["won"], false);
+        for c in e["corrections"].as_array().unwrap().iter().take(3) {
+            for key in ["defender", "concept", "from_step", "to_step", "outcome"] {
+                assert!(c.get(key).is_some(), "{key} in {c}");
+            }
+            let r = replay(&seed, &[c["correct"].as_str().unwrap()]);
+            assert_eq!(r["won"], true, "seed {seed}, {c}");
+            assert_eq!(r["outcome"], c["outcome"]);
+            assert_eq!(r["departs_at"], c["departs_at"]);
+            checked += 1;
+        }
+    }
+    assert!(lost > 0, "plain hard loses on real");
+    assert!(checked > 0, "some lost episode has a rescue");
+    // Bad input names the field: a model without concepts, a correction that does not fit.
+    let o = intervene(&["blame", "--checkpoint", base.to_str().unwrap(), "-n", "1"]);
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("no concepts to correct"),
+        "{}",
+        stderr(&o)
+    );
+    for (bad, field) in [
+        ("5:target:1-3", "defender"),
+        ("0:range.7:1-3", "opponent"),
+        ("0:speed:1-3", "concept"),
+        ("0:target:9-3", "steps"),
+    ] {
+        let o = intervene(&[
+            "replay",
+            "--checkpoint",
+            hard,
+            "--episode-seed",
+            "1",
+            "--correct",
+            bad,
+        ]);
+        assert!(!o.status.success(), "{bad}");
+        assert!(stderr(&o).contains(field), "{bad}: {}", stderr(&o));
+    }
 }

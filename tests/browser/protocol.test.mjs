@@ -154,6 +154,10 @@ const BUILD = {
   fork: () => P.fork(),
   unfork: () => P.unfork(),
   seek: (m) => P.seek(m.step),
+  branch: (m) => P.branch(m.step, m.corrections),
+  blame: () => P.blame(),
+  switch: (m) => P.switchBranch(m.branch, m.compare),
+  delete_branch: (m) => P.deleteBranch(m.branch),
   batch: (m) => P.batch(m.episodes, m.seed),
   preview: (m) => P.preview(withoutType(m)),
 };

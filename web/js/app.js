@@ -15,6 +15,7 @@ import { OraclePanel } from './oracle.js';
 import { OverridesPanel } from './overrides.js';
 import { DefenderPanel } from './concepts.js';
 import { BatchPanel } from './batch.js';
+import { BranchesPanel } from './branches.js';
 import { installKeyboard } from './keyboard.js';
 import { ArenaSummary } from './summary.js';
 import { UrlSync } from './urlstate.js';
@@ -40,6 +41,7 @@ const summary = new ArenaSummary(store);
 new OraclePanel({ store, send });
 new OverridesPanel({ store, send });
 new BatchPanel({ store, send, notify });
+new BranchesPanel({ store, send });
 new UrlSync({ store, send, notify });
 
 const render = coalesced(() => {

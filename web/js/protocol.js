@@ -31,6 +31,8 @@ export const SERVER = Object.freeze({
   OVERRIDES: 'overrides',
   FORKED: 'forked',
   UNFORKED: 'unforked',
+  BRANCHES: 'branches',
+  BLAME_RESULT: 'blame_result',
   BATCH_PROGRESS: 'batch_progress',
   BATCH_RESULT: 'batch_result',
   PREVIEW: 'preview',
@@ -47,6 +49,10 @@ export const CLIENT = Object.freeze({
   FORK: 'fork',
   UNFORK: 'unfork',
   SEEK: 'seek',
+  BRANCH: 'branch',
+  SWITCH: 'switch',
+  DELETE_BRANCH: 'delete_branch',
+  BLAME: 'blame',
   BATCH: 'batch',
   PREVIEW: 'preview',
 });
@@ -61,6 +67,10 @@ export const CLIENT_FIELDS = Object.freeze({
   fork: [],
   unfork: [],
   seek: ['step'],
+  branch: ['step', 'corrections'],
+  blame: [],
+  switch: ['branch', 'compare'],
+  delete_branch: ['branch'],
   batch: ['episodes', 'seed'],
   preview: ['defender', 'concept', 'opponent'],
 });
@@ -109,6 +119,18 @@ function optString(name, v) {
 }
 function oneOf(name, v, allowed) {
   if (!allowed.includes(v)) fail(`${name} must be one of ${allowed.join(', ')} (got ${JSON.stringify(v)})`);
+}
+
+const CORRECTION_FIELDS = ['defender', 'concept', 'opponent', 'from_step', 'to_step'];
+
+/** A blame correction: one defender's concept group corrected over from_step..=to_step. */
+function checkCorrection(c, where) {
+  if (!isObject(c)) fail(`${where} must be an object`);
+  for (const k of Object.keys(c)) if (!CORRECTION_FIELDS.includes(k)) fail(`${where}: unknown field ${k}`);
+  if (!isUint(c.defender) || !isName(c.concept) || !isUint(c.from_step) || !isUint(c.to_step)) {
+    fail(`${where} needs a defender, a concept, from_step and to_step`);
+  }
+  optUint(`${where} opponent`, c.opponent);
 }
 
 /** Drops absent (undefined) fields, so the JSON holds only what was given. */
@@ -163,6 +185,20 @@ export function validateClient(msg) {
       break;
     case 'seek':
       if (!isUint(msg.step) || msg.step > 0xffffffff) fail('seek step must be a non-negative integer');
+      break;
+    case 'branch':
+      if (!absent(msg.step) && !(isUint(msg.step) && msg.step <= 0xffffffff)) fail('branch step must be a non-negative integer');
+      if (!absent(msg.corrections)) {
+        if (!isArray(msg.corrections)) fail('branch corrections must be a list');
+        for (const c of msg.corrections) checkCorrection(c, 'branch correction');
+      }
+      break;
+    case 'switch':
+      need(msg, 'branch', isUint, 'a branch id');
+      optUint('compare', msg.compare);
+      break;
+    case 'delete_branch':
+      need(msg, 'branch', isUint, 'a branch id');
       break;
     case 'batch':
       if (!isUint(msg.episodes)) fail('batch episodes must be a non-negative integer');
@@ -228,6 +264,29 @@ export function unfork() {
 /** Pause and show recorded step `step` of the current episode. */
 export function seek(step) {
   return validateClient({ type: CLIENT.SEEK, step });
+}
+
+/**
+ * Start a branch of the shown branch at recorded step `step` (undefined: the step on screen), with
+ * the overrides and oracle now in force; it becomes the main pane, the one it came from the twin.
+ */
+export function branch(step, corrections) {
+  return validateClient(compact({ type: CLIENT.BRANCH, step, corrections }));
+}
+
+/** "Why did it lose?": blame the ended, lost episode; answered with `blame_result`. */
+export function blame() {
+  return validateClient({ type: CLIENT.BLAME });
+}
+
+/** Show branch `id` in the main pane and `compare` (a branch id, or null) beside it. */
+export function switchBranch(id, compare = null) {
+  return validateClient({ type: CLIENT.SWITCH, branch: id, compare });
+}
+
+/** Delete branch `id` and the branches started from it (not branch 0, the episode itself). */
+export function deleteBranch(id) {
+  return validateClient({ type: CLIENT.DELETE_BRANCH, branch: id });
 }
 
 /** Compare `episodes` episodes with and without the current intervention (same seeds). */
@@ -329,6 +388,7 @@ const SERVER_CHECKS = {
   },
   frame(m) {
     if (!PANES.includes(m.pane)) fail(`frame: pane must be main or twin (got ${JSON.stringify(m.pane)})`);
+    need(m, 'branch', isUint, 'a branch id');
     need(m, 'episode', isUint, 'an integer');
     need(m, 'step', isUint, 'an integer');
     need(m, 'live', isBool, 'a boolean');
@@ -350,7 +410,7 @@ const SERVER_CHECKS = {
     }
     if (!absent(m.concept_errors) && !isObject(m.concept_errors)) fail('frame: concept_errors must be an object');
     if (!absent(m.outcome) && !(isObject(m.outcome) && OUTCOMES.includes(m.outcome.outcome))) fail('frame: bad outcome');
-    if (!absent(m.twin) && !(isObject(m.twin) && isUint(m.twin.forked_at))) fail('frame: bad twin');
+    if (!absent(m.twin) && !(isObject(m.twin) && isUint(m.twin.forked_at) && isUint(m.twin.branch))) fail('frame: bad twin');
   },
   overrides(m) {
     need(m, 'overrides', isArray, 'a list');
@@ -361,6 +421,19 @@ const SERVER_CHECKS = {
     need(m, 'step', isUint, 'an integer');
   },
   unforked() {},
+  branches(m) {
+    need(m, 'episode', isUint, 'an integer');
+    need(m, 'active', isUint, 'a branch id');
+    if (!absent(m.compare)) need(m, 'compare', isUint, 'a branch id or null');
+    need(m, 'cap', isUint, 'an integer');
+    need(m, 'branches', isArray, 'a list');
+    for (const b of m.branches) {
+      if (!isObject(b) || !isUint(b.id) || !isUint(b.start) || !isUint(b.step) || !isString(b.intervention) || !isNullOr(isUint)(b.parent)) {
+        fail('branches: every branch needs an id, a parent (or null), a start, a step and an intervention');
+      }
+      if (!absent(b.outcome) && !(isObject(b.outcome) && OUTCOMES.includes(b.outcome.outcome))) fail('branches: bad outcome');
+    }
+  },
   batch_progress(m) {
     need(m, 'done', isUint, 'an integer');
     need(m, 'total', isUint, 'an integer');
@@ -387,6 +460,19 @@ const SERVER_CHECKS = {
       }
     }
   },
+  blame_result(m) {
+    need(m, 'episode', isUint, 'an integer');
+    need(m, 'length', isUint, 'an integer');
+    need(m, 'rescues', isArray, 'a list');
+    const tries = [...m.rescues, ...[m.longest, m.best_pair].filter((t) => !absent(t))];
+    for (const t of tries) {
+      if (!isObject(t) || !isArray(t.corrections) || !isString(t.correct) || !isUint(t.length)) {
+        fail('blame_result: every try needs corrections, correct and a length');
+      }
+      for (const c of t.corrections) checkCorrection(c, 'blame_result correction');
+      if (!(isObject(t.outcome) && OUTCOMES.includes(t.outcome.outcome))) fail('blame_result: bad outcome');
+    }
+  },
   error(m) {
     need(m, 'code', isString, 'a string');
     need(m, 'message', isString, 'a string');
@@ -409,7 +495,7 @@ export function parseServer(text) {
   const check = SERVER_CHECKS[msg.type];
   if (!check) fail(`unknown server message type ${JSON.stringify(msg.type)}`);
   check(msg);
-  if (msg.type === SERVER.EPISODE || msg.type === SERVER.BATCH_RESULT) {
+  if (msg.type === SERVER.EPISODE || msg.type === SERVER.BATCH_RESULT || msg.type === SERVER.BLAME_RESULT) {
     const m = /"seed"\s*:\s*(\d+)/.exec(text);
     msg.seed_exact = m ? m[1] : String(msg.seed);
   }

@@ -1,8 +1,9 @@
 // The client's state, and how each server message changes it. Panels read `store.state` and
 // subscribe to the events the store emits after each change; the store never touches the DOM.
 //
-//   store.on('episode', (e) => ...);  // also: hello, frame, overrides, forked, batch_progress,
-//   store.handle(msg);                //       batch_result, preview, error (each after the state changed)
+//   store.on('episode', (e) => ...);  // also: hello, frame, overrides, forked, branches,
+//   store.handle(msg);                //       blame_result, batch_progress, batch_result, preview,
+//                                     //       error (each after the state changed)
 //
 // Events: `hello`, `episode`, `overrides`, `batch_progress`, `batch_result`, `preview` and `error` carry their
 // message; `frame` means the latest frames changed (a frame arrived, or the live one is back);
@@ -36,6 +37,12 @@ export class Store {
       pauseSentAt: 0,
       /** The server's overrides message. */
       overrides: { overrides: [], oracle: [], oracle_mode: 'corrective' },
+      /** The episode's branches (the server's `branches` message). */
+      branches: null,
+      /** The branch each pane's recorded frames belong to. */
+      paneBranch: { main: 0, twin: null },
+      /** The last "Why did it lose?" answer. */
+      blame: null,
     };
     this.listeners = new Map();
   }
@@ -68,6 +75,11 @@ export class Store {
         return this.setForked(true);
       case P.SERVER.UNFORKED:
         return this.setForked(false);
+      case P.SERVER.BRANCHES:
+        return this.onBranches(msg);
+      case P.SERVER.BLAME_RESULT:
+        s.blame = msg;
+        return this.emit('blame_result', msg);
       case P.SERVER.BATCH_PROGRESS:
       case P.SERVER.BATCH_RESULT:
       case P.SERVER.PREVIEW:
@@ -90,8 +102,27 @@ export class Store {
     s.latest = { main: null, twin: null };
     s.lastLive = { main: null, twin: null };
     s.maxStep = 0;
+    s.blame = null;
+    s.paneBranch = { main: 0, twin: null };
     this.setForked(false);
     this.emit('episode', e);
+  }
+
+  /** The tree of branches: the twin pane shows the compared branch, if any. */
+  onBranches(tree) {
+    const s = this.state;
+    if (!s.episode || tree.episode !== s.episode.episode) return;
+    s.branches = tree;
+    const compare = tree.compare ?? null;
+    if (compare !== null && s.forked && s.paneBranch.twin !== compare) {
+      // Another branch compared: the twin's record starts afresh.
+      s.history.twin = new Map();
+      s.latest.twin = null;
+      s.lastLive.twin = null;
+    }
+    s.paneBranch.twin = compare;
+    this.setForked(compare !== null);
+    this.emit('branches', tree);
   }
 
   onFrame(f) {
@@ -100,6 +131,11 @@ export class Store {
     const pane = f.pane;
     // A twin's frame outside a fork (one that left before an unfork) is out of date.
     if (pane === 'twin' && !s.forked) return;
+    // A main frame of another branch (after a branch or a switch): its record starts afresh.
+    if (pane === 'main' && f.branch !== s.paneBranch.main) {
+      s.paneBranch.main = f.branch;
+      s.history.main = new Map();
+    }
     if (f.live) {
       const hist = s.history[pane];
       // A live frame at or before recorded ones starts the record again from there.

@@ -2,6 +2,7 @@
 //!
 //! Run `intervene --help`; every subcommand has its own `--help`.
 
+mod blame;
 mod episodes;
 mod export;
 mod learn;
@@ -33,6 +34,10 @@ enum Command {
     Calibrate(CalibrateArgs),
     /// Print a game config (a built-in profile, or a file with its overrides applied) as complete JSON.
     Config(ConfigArgs),
+    /// Which single concept correction would have won each lost episode: counterfactual replays from per-step snapshots.
+    Blame(blame::BlameArgs),
+    /// Play one episode (as `eval` seeds it) with corrections, to check a blame claim: prints its outcome as JSON.
+    Replay(blame::ReplayArgs),
     /// Export a checkpoint's weights as safetensors with its config beside them (for PyTorch and others).
     Export(export::ExportArgs),
     /// Train a concept policy model with recurrent MAPPO and the concept loss (checkpoints, resume, curves).
@@ -456,6 +461,8 @@ fn main() -> Result<()> {
             })
         }
         Command::Export(a) => export::run(a),
+        Command::Blame(a) => blame::blame(a),
+        Command::Replay(a) => blame::replay(a),
         Command::Config(a) => {
             let cfg = match a.file {
                 Some(path) => load_game_config(&path)?,

@@ -89,6 +89,36 @@ pub enum ClientMessage {
         /// Step number.
         step: u32,
     },
+    /// Start a branch of the shown branch at one of its recorded steps, with the overrides and
+    /// oracle now in force: it resumes exactly there (the game, its streams, the LSTM state) and
+    /// becomes the main pane, the branch it came from the compared one. At most
+    /// `limits.max_branches` per episode, the episode itself included.
+    Branch {
+        /// The step (absent: the step on screen, recorded or live; with `corrections`, the first
+        /// corrected step).
+        step: Option<u32>,
+        /// Corrections to play the branch under (a `blame_result`'s): each sets one defender's
+        /// concept group to the truth where it is mispredicted, over its steps, instead of the
+        /// oracle; absent: none.
+        corrections: Option<Vec<CorrectionView>>,
+    },
+    /// "Why did it lose?": search the single concept corrections that would have won the
+    /// episode (branch 0, ended, lost, played without any intervention); answered with
+    /// `blame_result`.
+    Blame {},
+    /// Show `branch` in the main pane (its overrides become the ones in force) and `compare`
+    /// beside it (absent or null: none).
+    Switch {
+        /// A branch id from `branches`.
+        branch: u32,
+        /// Another branch id, or none.
+        compare: Option<u32>,
+    },
+    /// Delete a branch and every branch started from it (not the episode itself, branch 0).
+    DeleteBranch {
+        /// A branch id from `branches`.
+        branch: u32,
+    },
     /// What-if: the action distribution of `defender` with each option of one concept group
     /// forced now, on top of what is forced already (answered with [`ServerMessage::Preview`]).
     Preview {
@@ -172,6 +202,27 @@ pub enum Request {
         /// Step number.
         step: u32,
     },
+    /// [`ClientMessage::Branch`].
+    Branch {
+        /// The step, or the one on screen (the first corrected one, with corrections).
+        step: Option<u32>,
+        /// Corrections to play it under, their steps checked to be in order.
+        corrections: Vec<intervene_blame::Correction>,
+    },
+    /// [`ClientMessage::Blame`].
+    Blame,
+    /// [`ClientMessage::Switch`].
+    Switch {
+        /// The main pane's branch.
+        branch: u32,
+        /// The compared branch.
+        compare: Option<u32>,
+    },
+    /// [`ClientMessage::DeleteBranch`].
+    DeleteBranch {
+        /// The branch.
+        branch: u32,
+    },
     /// [`ClientMessage::Preview`].
     Preview {
         /// Defender index.
@@ -240,6 +291,17 @@ impl Request {
             ClientMessage::Fork {} => Request::Fork,
             ClientMessage::Unfork {} => Request::Unfork,
             ClientMessage::Seek { step } => Request::Seek { step },
+            ClientMessage::Branch { step, corrections } => Request::Branch {
+                step,
+                corrections: corrections
+                    .unwrap_or_default()
+                    .iter()
+                    .map(CorrectionView::to_correction)
+                    .collect::<Result<_, _>>()?,
+            },
+            ClientMessage::Blame {} => Request::Blame,
+            ClientMessage::Switch { branch, compare } => Request::Switch { branch, compare },
+            ClientMessage::DeleteBranch { branch } => Request::DeleteBranch { branch },
             ClientMessage::Preview {
                 defender,
                 concept,
@@ -337,6 +399,11 @@ pub enum ServerMessage {
     },
     /// The twin was dropped.
     Unforked {},
+    /// What "Why did it lose?" found.
+    BlameResult(BlameView),
+    /// The episode's branches, which one the main pane shows and which one is compared; sent
+    /// whenever one starts, ends, is switched to or deleted.
+    Branches(BranchTree),
     /// A batch comparison is running.
     BatchProgress {
         /// Episodes done (both arms).
@@ -355,6 +422,122 @@ pub enum ServerMessage {
         /// What was wrong.
         message: String,
     },
+}
+
+/// One correction: a defender's concept group set to the truth where it is mispredicted, over
+/// steps `from_step..=to_step` (`intervene replay --correct DEFENDER:CONCEPT[.OPP]:FROM-TO`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct CorrectionView {
+    /// The defender (0-based).
+    pub defender: usize,
+    /// The group's concept.
+    pub concept: Concept,
+    /// The opponent of a per-opponent group (Range, Orientation, Position; 0-based).
+    pub opponent: Option<usize>,
+    /// First corrected step.
+    pub from_step: u32,
+    /// Last corrected step (inclusive).
+    pub to_step: u32,
+}
+
+impl CorrectionView {
+    fn to_correction(&self) -> Result<intervene_blame::Correction, ServerMessage> {
+        if self.to_step < self.from_step {
+            return Err(error(
+                ErrorCode::OutOfRange,
+                format!(
+                    "corrections: to_step {} is before from_step {}",
+                    self.to_step, self.from_step
+                ),
+            ));
+        }
+        Ok(intervene_blame::Correction {
+            defender: self.defender,
+            concept: self.concept,
+            opponent: self.opponent,
+            from_step: self.from_step,
+            to_step: self.to_step,
+        })
+    }
+}
+
+impl From<&intervene_blame::Correction> for CorrectionView {
+    fn from(c: &intervene_blame::Correction) -> Self {
+        Self {
+            defender: c.defender,
+            concept: c.concept,
+            opponent: c.opponent,
+            from_step: c.from_step,
+            to_step: c.to_step,
+        }
+    }
+}
+
+/// A set of corrections and how the episode replayed under them ended.
+#[derive(Clone, Debug, Serialize, JsonSchema)]
+pub struct BlameTry {
+    /// The corrections (one, or two for a pair).
+    pub corrections: Vec<CorrectionView>,
+    /// The same as `intervene replay` arguments: `--correct` values, space-separated.
+    pub correct: String,
+    /// How the replay ended.
+    pub outcome: OutcomeView,
+    /// Its length in steps.
+    pub length: u32,
+    /// The first step whose state differs from the original's.
+    pub departs_at: Option<u32>,
+}
+
+/// What "Why did it lose?" found for an episode.
+#[derive(Clone, Debug, Serialize, JsonSchema)]
+pub struct BlameView {
+    /// Episode number within the session.
+    pub episode: u64,
+    /// The episode's seed (`intervene replay --episode-seed`).
+    pub seed: u64,
+    /// Its length in steps.
+    pub length: u32,
+    /// Every single correction that wins it, earliest first, then shortest.
+    pub rescues: Vec<BlameTry>,
+    /// Where none does: the correction that keeps the fort safe longest.
+    pub longest: Option<BlameTry>,
+    /// Where none does: the first pair that wins, or else the longest-lasting pair.
+    pub best_pair: Option<BlameTry>,
+    /// Replays searched.
+    pub candidates: usize,
+}
+
+/// An episode's tree of branches.
+#[derive(Clone, Debug, Serialize, JsonSchema)]
+pub struct BranchTree {
+    /// Episode number within the session.
+    pub episode: u64,
+    /// The branch in the main pane.
+    pub active: u32,
+    /// The branch in the twin pane, if any.
+    pub compare: Option<u32>,
+    /// Most branches an episode may hold, itself (branch 0) included.
+    pub cap: usize,
+    /// Every branch, in the order they were started.
+    pub branches: Vec<BranchInfo>,
+}
+
+/// One branch of an episode.
+#[derive(Clone, Debug, Serialize, JsonSchema)]
+pub struct BranchInfo {
+    /// Its id (0: the episode itself).
+    pub id: u32,
+    /// The branch it was started from (none for branch 0).
+    pub parent: Option<u32>,
+    /// The step it starts at: before it, its steps are its parent's.
+    pub start: u32,
+    /// What it was started with: `none`, or the overrides and oracle then in force.
+    pub intervention: String,
+    /// Its last step so far.
+    pub step: u32,
+    /// How it ended, once it has.
+    pub outcome: Option<OutcomeView>,
 }
 
 /// Kinds of errors.
@@ -424,6 +607,8 @@ pub struct Limits {
     pub max_batch_episodes: u64,
     /// Fastest playback, steps per second.
     pub max_speed: f64,
+    /// Most branches an episode may hold, the episode itself included.
+    pub max_branches: usize,
 }
 
 /// A new episode.
@@ -478,6 +663,8 @@ pub struct ArenaInfo {
 pub struct Frame {
     /// Which twin.
     pub pane: Pane,
+    /// The branch it is a step of (0: the episode itself).
+    pub branch: u32,
     /// Episode number within the session.
     pub episode: u64,
     /// Step number (0 is the spawn).
@@ -590,7 +777,9 @@ pub struct OutcomeView {
 /// How the twins compare at this step.
 #[derive(Clone, Debug, Serialize, JsonSchema)]
 pub struct TwinView {
-    /// Step at which the fork was made.
+    /// The compared branch.
+    pub branch: u32,
+    /// Step at which the two branches split (where the later-started one begins).
     pub forked_at: u32,
     /// First step at which the twins' states differ, once they do.
     pub diverged_at: Option<u32>,

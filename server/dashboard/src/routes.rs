@@ -105,7 +105,7 @@ async fn export_handler(
         // released, so that the session goes on stepping while a long episode is encoded.
         let (seed, info, history) = {
             let s = session.lock().expect("session lock");
-            (s.seed(), s.episode_info(), s.history().to_vec())
+            (s.seed(), s.episode_info(), s.history())
         };
         match file.as_str() {
             "export.jsonl" => {

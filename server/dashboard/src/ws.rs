@@ -16,7 +16,7 @@ use crate::error::ApiError;
 use crate::protocol::{error, parse_client, ErrorCode, Limits, Pane, Request, ServerMessage};
 use crate::rerun_log::RerunLog;
 use crate::server::AppState;
-use crate::session::{BatchJob, Session, SessionLimits};
+use crate::session::{BatchJob, BlameJob, Session, SessionLimits};
 use axum::extract::ws::{close_code, CloseFrame, Message, WebSocket, WebSocketUpgrade};
 use axum::extract::State;
 use axum::response::Response;
@@ -206,6 +206,8 @@ struct Live {
     speed: f64,
     batch_running: Arc<AtomicBool>,
     cancel_batch: Arc<AtomicBool>,
+    /// A blame search is running (one at a time per session).
+    blame_running: Arc<AtomicBool>,
 }
 
 impl Live {
@@ -229,6 +231,7 @@ impl Live {
             max_messages_per_second: c.max_messages_per_second,
             max_batch_episodes: c.max_batch_episodes,
             max_speed: c.max_speed,
+            max_branches: crate::session::MAX_BRANCHES,
         };
         let (session, state, prefix) = (
             self.session.clone(),
@@ -277,6 +280,10 @@ impl Live {
             ));
             return Flow::Go;
         }
+        if matches!(msg, Request::Blame) && self.blame_running.load(Ordering::SeqCst) {
+            self.send(&error(ErrorCode::Busy, "a blame search is already running"));
+            return Flow::Go;
+        }
         let (session, state, prefix) = (
             self.session.clone(),
             self.state.clone(),
@@ -312,7 +319,29 @@ impl Live {
         if let Some(job) = reply.batch {
             self.start_batch(job);
         }
+        if let Some(job) = reply.blame {
+            self.start_blame(job);
+        }
         Flow::Go
+    }
+
+    /// Runs a blame search on the blocking pool and sends its result (or why it failed).
+    fn start_blame(&self, job: BlameJob) {
+        self.blame_running.store(true, Ordering::SeqCst);
+        let (tx, device, running) = (
+            self.ctl.clone(),
+            self.state.device.clone(),
+            self.blame_running.clone(),
+        );
+        tokio::task::spawn_blocking(move || {
+            let result = job.run(&device);
+            running.store(false, Ordering::SeqCst);
+            let m = match result {
+                Ok(v) => ServerMessage::BlameResult(v),
+                Err(e) => error(ErrorCode::Unsupported, e),
+            };
+            let _ = tx.blocking_send(text(&m));
+        });
     }
 
     /// Runs a batch comparison on the blocking pool, sending progress and the result.
@@ -418,6 +447,7 @@ async fn run_session(socket: WebSocket, state: Arc<AppState>, slot: OwnedSemapho
         frames,
         batch_running: Arc::default(),
         cancel_batch: Arc::default(),
+        blame_running: Arc::default(),
     };
     live.open().await;
 

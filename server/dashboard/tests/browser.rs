@@ -57,6 +57,11 @@ async fn the_researchers_view_works_in_a_real_browser() {
     run_in_chromium("e2e-researcher.mjs", Vec::new()).await;
 }
 
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_lost_episode_asked_why_opens_the_decisive_branch_and_it_wins_in_a_real_browser() {
+    run_in_chromium("e2e-blame.mjs", Vec::new()).await;
+}
+
 #[test]
 fn the_javascript_protocol_agrees_with_the_shared_fixtures_and_schema() {
     // `web/js/protocol.js` against `tests/fixtures/protocol/` and `docs/protocol.schema.json`,

@@ -110,6 +110,7 @@ fn the_server_fixtures_are_what_a_real_session_sends() {
             max_messages_per_second: 20.0,
             max_batch_episodes: 100,
             max_speed: 30.0,
+            max_branches: intervene_dashboard::session::MAX_BRANCHES,
         }),
     ));
     let reply = |s: &mut Session, text: &str| s.handle(msg(text));
@@ -117,7 +118,7 @@ fn the_server_fixtures_are_what_a_real_session_sends() {
         &mut s,
         r#"{"type":"new_episode","model":"hard-2v2","strategy":"left","seed":3}"#,
     );
-    let kinds = ["episode", "overrides", "frame"];
+    let kinds = ["episode", "overrides", "branches", "frame"];
     for (kind, m) in kinds.iter().zip(r.messages) {
         sent.push((kind, m));
     }
@@ -152,7 +153,19 @@ fn the_server_fixtures_are_what_a_real_session_sends() {
         .expect("a twin frame");
     sent.push(("frame-twin", twin_frame));
     let r = reply(&mut s, r#"{"type":"unfork"}"#);
-    sent.push(("unforked", r.messages.into_iter().next().unwrap()));
+    let unforked = r
+        .messages
+        .into_iter()
+        .find(|m| matches!(m, ServerMessage::Unforked {}))
+        .expect("unforked");
+    sent.push(("unforked", unforked));
+    // A branch at step 1 under the overrides in force: the tree, then its first frame.
+    let r = reply(&mut s, r#"{"type":"branch","step":1}"#);
+    let mut m = r.messages.into_iter();
+    sent.push(("branches-after-branch", m.next().unwrap()));
+    sent.push(("frame-branch", m.next().unwrap()));
+    let r = reply(&mut s, r#"{"type":"branch","step":40}"#);
+    sent.push(("error-branch-step", r.messages.into_iter().next().unwrap()));
     let r = reply(&mut s, r#"{"type":"batch","episodes":4,"seed":11}"#);
     sent.push(("batch-progress", r.messages.into_iter().next().unwrap()));
     let job = r.batch.expect("a batch job");
@@ -165,6 +178,22 @@ fn the_server_fixtures_are_what_a_real_session_sends() {
     sent.push(("episode-base", r.messages.into_iter().next().unwrap()));
     let r = reply(&mut s, r#"{"type":"oracle","concepts":["range"]}"#);
     sent.push(("error-unsupported", r.messages.into_iter().next().unwrap()));
+    // "Why did it lose?" on a lost episode on `real`, played without any intervention
+    // (the base episode above left none in force).
+    reply(
+        &mut s,
+        r#"{"type":"new_episode","model":"hard-2v2","profile":"real","seed":1}"#,
+    );
+    while !s.finished() {
+        reply(&mut s, r#"{"type":"control","action":"step"}"#);
+    }
+    let job = reply(&mut s, r#"{"type":"blame"}"#)
+        .blame
+        .expect("the episode is lost: a blame job");
+    sent.push((
+        "blame-result",
+        ServerMessage::BlameResult(job.run(&device).unwrap()),
+    ));
 
     let dir = root().join("tests/fixtures/protocol/server");
     if blessing() {

@@ -26,7 +26,7 @@ fn url(s: &RunningServer) -> String {
     format!("ws://{}/ws", s.addr)
 }
 
-/// Connects and reads the opening: hello, episode, overrides, frame.
+/// Connects and reads the opening: hello, episode, overrides, branches, frame.
 async fn open(s: &RunningServer) -> (Client, Value, Value) {
     let mut c = Client::connect(&url(s)).await.unwrap();
     let hello = c.recv(T).await.unwrap();
@@ -34,6 +34,13 @@ async fn open(s: &RunningServer) -> (Client, Value, Value) {
     let episode = c.recv(T).await.unwrap();
     assert_eq!(episode["type"], "episode");
     assert_eq!(c.recv(T).await.unwrap()["type"], "overrides");
+    let tree = c.recv(T).await.unwrap();
+    assert_eq!(tree["type"], "branches");
+    assert_eq!(
+        tree["branches"].as_array().unwrap().len(),
+        1,
+        "the episode alone"
+    );
     let frame = c.recv(T).await.unwrap();
     assert_eq!(frame["type"], "frame");
     assert_eq!(frame["step"], 0);
@@ -1279,6 +1286,8 @@ async fn previews_and_the_plain_distribution_show_what_an_override_changes() {
         .await
         .unwrap();
     c.recv_type("overrides", T).await.unwrap();
+    // Paused, the override applies to the step on screen at once (its frame comes with it).
+    main_frame(&mut c).await;
     let f = step(&mut c).await;
     let (forced, plain) = (
         probs(&f["defenders"][0]["probs"]),
@@ -1360,7 +1369,7 @@ impl Fuzz {
                 .map(|_| char::from_u32(f.below(0xD7FF) as u32 + 1).unwrap_or('x'))
                 .collect()
         };
-        match self.below(16) {
+        match self.below(22) {
             0 => {
                 let n = 1 + self.below(200) as usize;
                 junk(self, n)
@@ -1379,6 +1388,12 @@ impl Fuzz {
             12 => r#"{"type":"new_episode","seed":-5}"#.into(),
             13 => r#"{"type":"oracle","concepts":"range"}"#.into(),
             14 => format!(r#"{{"type":"{}"}}"#, junk(self, 8).replace(['"', '\\'], "")),
+            15 => format!(r#"{{"type":"branch","step":{}}}"#, 1_000 + self.below(1 << 31)),
+            16 => format!(r#"{{"type":"switch","branch":{}}}"#, 100 + self.below(1 << 31)),
+            17 => r#"{"type":"switch","branch":0,"compare":0}"#.into(),
+            18 => r#"{"type":"delete_branch","branch":0}"#.into(),
+            19 => r#"{"type":"branch","step":"now"}"#.into(),
+            20 => r#"{"type":"blame"}"#.into(), // the episode has not ended: refused
             _ => r#"{"type":"preview","defender":0,"concept":"mood"}"#.into(),
         }
     }
@@ -1464,5 +1479,378 @@ async fn twenty_thousand_hostile_messages_each_get_an_error_and_a_good_client_ke
     let rate = frames as f64 / elapsed.as_secs_f64();
     println!("the good client got {frames} frames in {elapsed:?}: {rate:.1} per second");
     assert!(rate >= 8.0, "{rate:.1} frames per second beside the fuzz");
+    s.shutdown().await;
+}
+
+/// A frame's content, without what says where and how it is shown (pane, branch, live, playing,
+/// the comparison).
+fn content(f: &Value) -> Value {
+    let mut f = f.clone();
+    for k in ["pane", "branch", "live", "playing", "twin"] {
+        f.as_object_mut().unwrap().remove(k);
+    }
+    f
+}
+
+#[tokio::test]
+async fn a_branch_at_a_recorded_step_without_intervention_replays_the_episode_frame_for_frame() {
+    let s = server().await;
+    let (mut c, hello, _) = open(&s).await;
+    let session = hello["session"].as_str().unwrap().to_string();
+    // The main pane's recorded frames, read from the export (streamed frames may be coalesced).
+    let recorded = || async {
+        let (head, body) = http_get(s.addr, &format!("/api/sessions/{session}/export.jsonl")).await;
+        assert!(head.starts_with("HTTP/1.1 200"), "{head}");
+        body.split(|&b| b == b'\n')
+            .filter(|l| !l.is_empty())
+            .map(|l| serde_json::from_slice::<Value>(l).unwrap())
+            .collect::<Vec<_>>()
+    };
+    episode_on(&mut c, &hello, "hard", 9).await;
+    let end = last_frame(&mut c, 30).await;
+    let original = recorded().await;
+    let last = end["step"].as_u64().unwrap();
+    assert_eq!(original.len() as u64, last + 1, "every step recorded");
+    for (t, f) in original.iter().enumerate() {
+        assert_eq!(
+            (f["step"].as_u64(), f["branch"].as_u64()),
+            (Some(t as u64), Some(0))
+        );
+    }
+    assert!(last > 12, "a long enough episode ({last} steps)");
+    for at in [0, 7, last - 3] {
+        c.send(&json!({"type": "switch", "branch": 0, "compare": null}))
+            .await
+            .unwrap();
+        c.recv_type("branches", T).await.unwrap();
+        c.send(&json!({"type": "branch", "step": at}))
+            .await
+            .unwrap();
+        let tree = c.recv_type("branches", T).await.unwrap();
+        let id = tree["active"].as_u64().unwrap();
+        assert_eq!(
+            tree["compare"], 0,
+            "the branch is compared with where it came from"
+        );
+        let b = tree["branches"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|b| b["id"] == id)
+            .unwrap();
+        assert_eq!(
+            (b["start"].as_u64(), b["parent"].as_u64()),
+            (Some(at), Some(0))
+        );
+        assert_eq!(b["intervention"], "none");
+        let ended = last_frame(&mut c, 30).await;
+        assert_eq!(
+            (ended["branch"].as_u64(), ended["step"].as_u64()),
+            (Some(id), Some(last))
+        );
+        // Every step of the branch is the recorded episode's, bit for bit; before its start,
+        // its steps are the episode's own.
+        let replayed = recorded().await;
+        assert_eq!(replayed.len(), original.len(), "branch at {at}");
+        for (t, (f, o)) in replayed.iter().zip(&original).enumerate() {
+            let owner = if (t as u64) < at { 0 } else { id };
+            assert_eq!(f["branch"], owner, "branch at {at}, step {t}");
+            assert_eq!(content(f), content(o), "branch at {at}, step {t}");
+        }
+    }
+    s.shutdown().await;
+}
+
+#[tokio::test]
+async fn branches_are_listed_switched_deleted_and_capped_and_bad_ones_are_refused_by_field() {
+    let s = server().await;
+    let (mut c, hello, _) = open(&s).await;
+    episode_on(&mut c, &hello, "hard", 4).await;
+    for _ in 0..3 {
+        step(&mut c).await;
+    }
+    let err = |m: &Value| {
+        (
+            m["code"].clone(),
+            m["message"].as_str().unwrap().to_string(),
+        )
+    };
+    // A step that was never recorded, an unknown branch, comparing a branch with itself.
+    for (bad, code, field) in [
+        (json!({"type": "branch", "step": 9}), "out_of_range", "step"),
+        (
+            json!({"type": "switch", "branch": 5}),
+            "out_of_range",
+            "branch",
+        ),
+        (
+            json!({"type": "switch", "branch": 0, "compare": 0}),
+            "out_of_range",
+            "compare",
+        ),
+        (
+            json!({"type": "switch", "branch": 0, "compare": 3}),
+            "out_of_range",
+            "compare",
+        ),
+        (
+            json!({"type": "delete_branch", "branch": 3}),
+            "out_of_range",
+            "branch",
+        ),
+        (
+            json!({"type": "delete_branch", "branch": 0}),
+            "unsupported",
+            "branch",
+        ),
+    ] {
+        c.send(&bad).await.unwrap();
+        let (got, message) = err(&c.recv_type("error", T).await.unwrap());
+        assert_eq!(got, code, "{bad}: {message}");
+        assert!(message.starts_with(field), "{bad}: {message}");
+    }
+    // Branching from the step on screen after a seek: step 1 of branch 0.
+    c.send(&json!({"type": "seek", "step": 1})).await.unwrap();
+    main_frame(&mut c).await;
+    c.send(&json!({"type": "override", "defender": 0, "concept": "strategy", "value": "right"}))
+        .await
+        .unwrap();
+    c.recv_type("overrides", T).await.unwrap();
+    c.send(&json!({"type": "branch"})).await.unwrap();
+    let tree = c.recv_type("branches", T).await.unwrap();
+    let b = &tree["branches"][1];
+    assert_eq!(
+        (b["start"].as_u64(), b["step"].as_u64()),
+        (Some(1), Some(1))
+    );
+    assert!(
+        b["intervention"]
+            .as_str()
+            .unwrap()
+            .contains("strategy = right"),
+        "{b}"
+    );
+    // Up to the cap, then a refusal naming it.
+    let cap = tree["cap"].as_u64().unwrap();
+    for _ in 2..cap {
+        c.send(&json!({"type": "branch", "step": 0})).await.unwrap();
+        c.recv_type("branches", T).await.unwrap();
+    }
+    c.send(&json!({"type": "branch", "step": 0})).await.unwrap();
+    let (code, message) = err(&c.recv_type("error", T).await.unwrap());
+    assert_eq!(code, "unsupported");
+    assert!(
+        message.contains(&format!("at most {cap} branches")),
+        "{message}"
+    );
+    // Each branch keeps its own overrides: one more on branch 1 stays on branch 1.
+    c.send(&json!({"type": "switch", "branch": 1}))
+        .await
+        .unwrap();
+    c.recv_type("overrides", T).await.unwrap();
+    c.send(&json!({"type": "override", "defender": 1, "concept": "target", "value": 0}))
+        .await
+        .unwrap();
+    c.recv_type("overrides", T).await.unwrap();
+    c.send(&json!({"type": "switch", "branch": 0, "compare": 1}))
+        .await
+        .unwrap();
+    let o = c.recv_type("overrides", T).await.unwrap();
+    assert_eq!(
+        o["overrides"].as_array().unwrap().len(),
+        1,
+        "branch 0's: {o}"
+    );
+    let tree = c.recv_type("branches", T).await.unwrap();
+    assert_eq!(
+        (tree["active"].as_u64(), tree["compare"].as_u64()),
+        (Some(0), Some(1))
+    );
+    c.send(&json!({"type": "switch", "branch": 1}))
+        .await
+        .unwrap();
+    let o = c.recv_type("overrides", T).await.unwrap();
+    assert_eq!(
+        o["overrides"].as_array().unwrap().len(),
+        2,
+        "branch 1's: {o}"
+    );
+    c.recv_type("branches", T).await.unwrap();
+    // Deleting a branch deletes the branches started from it; the episode is shown instead.
+    c.send(&json!({"type": "delete_branch", "branch": 1}))
+        .await
+        .unwrap();
+    let tree = c.recv_type("branches", T).await.unwrap();
+    let ids: Vec<u64> = tree["branches"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|b| b["id"].as_u64().unwrap())
+        .collect();
+    // The cap's branches were each started from the one before, from branch 1 on.
+    assert_eq!(ids, vec![0], "branch 1 and the chain started from it");
+    assert_eq!(
+        tree["active"], 0,
+        "deleting the branch on screen shows the episode"
+    );
+    s.shutdown().await;
+}
+
+#[tokio::test]
+async fn a_change_made_while_paused_applies_to_the_step_on_screen_and_to_the_next_step() {
+    let s = server().await;
+    let (mut c, hello, _) = open(&s).await;
+    episode_on(&mut c, &hello, "hard", 12).await;
+    step(&mut c).await;
+    let before = step(&mut c).await;
+    c.send(&json!({"type": "override", "defender": 0, "concept": "range", "opponent": 0, "value": true}))
+        .await
+        .unwrap();
+    c.recv_type("overrides", T).await.unwrap();
+    let now = main_frame(&mut c).await;
+    assert_eq!(now["step"], before["step"], "the same step, at once");
+    assert_eq!(now["defenders"][0]["overridden"][0], true, "{now}");
+    assert_ne!(
+        now["defenders"][0]["probs"], before["defenders"][0]["probs"],
+        "the shown distribution uses the override"
+    );
+    assert_eq!(
+        now["defenders"][1]["probs"], before["defenders"][1]["probs"],
+        "defender 2 is untouched"
+    );
+    // The next step runs the actions the re-evaluated step chose.
+    let next = step(&mut c).await;
+    assert_eq!(next["agents"][0]["action"], now["defenders"][0]["action"]);
+    assert_eq!(next["agents"][1]["action"], now["defenders"][1]["action"]);
+    // The oracle too, and clearing: each answered with the step on screen again.
+    c.send(&json!({"type": "clear_override"})).await.unwrap();
+    c.recv_type("overrides", T).await.unwrap();
+    let cleared = main_frame(&mut c).await;
+    assert_eq!(cleared["step"], next["step"]);
+    assert!(cleared["defenders"][0]["overridden"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .all(|o| o == false));
+    s.shutdown().await;
+}
+
+/// Plays the main pane to its end at `speed`; its last frame.
+async fn last_frame(c: &mut Client, speed: u32) -> Value {
+    c.send(&json!({"type": "control", "action": "play", "speed": speed}))
+        .await
+        .unwrap();
+    c.recv_until(T, |m| {
+        m["type"] == "frame" && m["pane"] == "main" && !m["outcome"].is_null()
+    })
+    .await
+    .unwrap()
+}
+
+#[tokio::test]
+async fn why_did_it_lose_finds_a_correction_whose_branch_wins_and_refuses_what_it_cannot_blame() {
+    let s = server_with(|c| c.max_speed = 1000.0).await;
+    let (mut c, hello, _) = open(&s).await;
+    let hard = "hard-2v2";
+    assert!(hello["models"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .any(|m| m["name"] == hard));
+    // Not ended yet: refused.
+    c.send(&json!({"type": "new_episode", "model": hard, "profile": "real", "seed": 1}))
+        .await
+        .unwrap();
+    c.recv_type("frame", T).await.unwrap();
+    c.send(&json!({"type": "blame"})).await.unwrap();
+    let e = c.recv_type("error", T).await.unwrap();
+    assert!(e["message"].as_str().unwrap().contains("not ended"), "{e}");
+    // Lost episodes on `real` until one has a rescue.
+    let mut found = None;
+    for seed in 1..60u64 {
+        c.send(&json!({"type": "new_episode", "model": hard, "profile": "real", "seed": seed}))
+            .await
+            .unwrap();
+        c.recv_type("frame", T).await.unwrap();
+        let end = last_frame(&mut c, 1000).await;
+        if end["outcome"]["defenders_win"] == true {
+            c.send(&json!({"type": "blame"})).await.unwrap();
+            let e = c.recv_type("error", T).await.unwrap();
+            assert!(e["message"].as_str().unwrap().contains("won"), "{e}");
+            continue;
+        }
+        c.send(&json!({"type": "blame"})).await.unwrap();
+        let r = c.recv_type("blame_result", T).await.unwrap();
+        assert_eq!(r["seed"], seed);
+        assert_eq!(r["length"], end["step"]);
+        if let Some(first) = r["rescues"].as_array().unwrap().first() {
+            found = Some((seed, first.clone(), end));
+            break;
+        }
+        assert!(
+            r["longest"].is_object() || r["best_pair"].is_object(),
+            "{r}"
+        );
+    }
+    let (seed, rescue, end) = found.expect("a rescued episode among the first lost ones");
+    println!("seed {seed} on real is rescued by {}", rescue["correct"]);
+    assert_eq!(rescue["outcome"]["defenders_win"], true);
+    // Opening the decisive correction's branch: it starts at its first step, beside the
+    // original, and wins.
+    c.send(&json!({"type": "branch", "corrections": rescue["corrections"]}))
+        .await
+        .unwrap();
+    let tree = c.recv_type("branches", T).await.unwrap();
+    let id = tree["active"].clone();
+    assert_eq!(tree["compare"], 0, "the original beside it");
+    let b = tree["branches"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|b| b["id"] == id)
+        .unwrap()
+        .clone();
+    assert_eq!(b["start"], rescue["corrections"][0]["from_step"]);
+    assert!(
+        b["intervention"].as_str().unwrap().starts_with("correct "),
+        "{b}"
+    );
+    let won = last_frame(&mut c, 1000).await;
+    assert_eq!(won["branch"], id);
+    assert_eq!(
+        won["outcome"]["defenders_win"], true,
+        "seed {seed}: {rescue}"
+    );
+    assert_eq!(won["step"], rescue["length"]);
+    assert_eq!(won["twin"]["diverged_at"], rescue["departs_at"]);
+    assert_eq!(end["outcome"]["defenders_win"], false);
+    // A correction that does not fit is refused naming the field.
+    c.send(&json!({"type": "branch", "corrections": [{"defender": 7, "concept": "target", "opponent": null, "from_step": 0, "to_step": 3}]}))
+        .await
+        .unwrap();
+    let e = c.recv_type("error", T).await.unwrap();
+    assert!(
+        e["message"].as_str().unwrap().starts_with("corrections"),
+        "{e}"
+    );
+    // A model without concepts cannot be blamed.
+    let base = hello["models"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|m| m["variant"] == "base")
+        .unwrap()["name"]
+        .clone();
+    c.send(&json!({"type": "new_episode", "model": base, "profile": "real", "seed": 3}))
+        .await
+        .unwrap();
+    c.recv_type("frame", T).await.unwrap();
+    last_frame(&mut c, 1000).await;
+    c.send(&json!({"type": "blame"})).await.unwrap();
+    let e = c.recv_type("error", T).await.unwrap();
+    assert!(
+        e["message"].as_str().unwrap().contains("no concepts"),
+        "{e}"
+    );
     s.shutdown().await;
 }

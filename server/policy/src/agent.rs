@@ -64,6 +64,9 @@ pub struct Oracle {
     pub tolerance: OracleTolerance,
     /// At most this many groups per defender and step (none: every watched group).
     pub budget: Option<Budget>,
+    /// Where given, `[rows * j]`: the only nodes it may touch (a blame correction's defender,
+    /// group and steps); none: every node of its concepts.
+    pub only: Option<Vec<bool>>,
 }
 
 /// An oracle's budget: it looks at no more than `k` of the watched groups of each defender at
@@ -91,25 +94,62 @@ pub enum BudgetPick {
     /// Uniformly at random, from a hash of the step's predictions (repeatable given the
     /// episode's seed).
     Random,
+    /// The suggestion rule: the group's uncertainty (as [`BudgetPick::Uncertainty`] scores it)
+    /// times how far forcing it could move the defender's action distribution (the largest
+    /// total variation distance, over the group's options, from the plain distribution of the
+    /// same state: [`PolicyAgent::group_shifts`]). Only what the model itself knows.
+    Suggestion,
+}
+
+/// Options a continuous group is tried at, evenly spaced over its bounds (the dashboard's
+/// preview uses as many).
+pub const CONTINUOUS_OPTIONS: usize = 9;
+
+/// The options [`PolicyAgent::group_shifts`] forces a group to, as `(node, value)` patterns of
+/// one row: each choice of a discrete group (one-hot), [`CONTINUOUS_OPTIONS`] values evenly
+/// spaced over a continuous group's bounds.
+pub fn group_options(g: &intervene_sim::ConceptGroup) -> Vec<Vec<(usize, f32)>> {
+    match (g.kind, g.bounds) {
+        (ConceptKind::Continuous, Some([lo, hi])) => (0..CONTINUOUS_OPTIONS)
+            .map(|i| {
+                let x = lo + (hi - lo) * i as f32 / (CONTINUOUS_OPTIONS - 1) as f32;
+                vec![(g.offset, x)]
+            })
+            .collect(),
+        _ => (0..g.len)
+            .map(|k| {
+                (0..g.len)
+                    .map(|i| (g.offset + i, (i == k) as u8 as f32))
+                    .collect()
+            })
+            .collect(),
+    }
 }
 
 impl Budget {
     /// The watched groups (indices into `schema.groups`) it picks for one defender's row.
-    fn pick(&self, schema: &ConceptSchema, watched: &[usize], predicted: &[f32]) -> Vec<usize> {
+    /// `shifts`, where given, is the row's [`PolicyAgent::group_shifts`], one per group.
+    fn pick(
+        &self,
+        schema: &ConceptSchema,
+        watched: &[usize],
+        predicted: &[f32],
+        shifts: Option<&[f64]>,
+    ) -> Vec<usize> {
+        let uncertainty = |g: &intervene_sim::ConceptGroup| match g.kind {
+            ConceptKind::Discrete => {
+                let p = &predicted[g.offset..g.offset + g.len];
+                1.0 - p.iter().copied().fold(f32::MIN, f32::max) as f64
+            }
+            ConceptKind::Continuous => self.continuous_miss.get(&g.concept).copied().unwrap_or(1.0),
+        };
         let mut scored: Vec<(f64, usize)> = watched
             .iter()
             .map(|&gi| {
                 let g = &schema.groups[gi];
                 let score = match self.pick {
-                    BudgetPick::Uncertainty => match g.kind {
-                        ConceptKind::Discrete => {
-                            let p = &predicted[g.offset..g.offset + g.len];
-                            1.0 - p.iter().copied().fold(f32::MIN, f32::max) as f64
-                        }
-                        ConceptKind::Continuous => {
-                            self.continuous_miss.get(&g.concept).copied().unwrap_or(1.0)
-                        }
-                    },
+                    BudgetPick::Uncertainty => uncertainty(g),
+                    BudgetPick::Suggestion => uncertainty(g) * shifts.map_or(1.0, |s| s[gi]),
                     BudgetPick::Random => {
                         let bits = predicted
                             .iter()
@@ -134,6 +174,7 @@ impl Oracle {
             mode,
             tolerance: OracleTolerance::default(),
             budget: None,
+            only: None,
         }
     }
 
@@ -162,7 +203,22 @@ impl Oracle {
         valid: &[f32],
         overrides: &mut NodeOverrides,
     ) {
+        self.apply_with_shifts(schema, predicted, oracle, valid, None, overrides)
+    }
+
+    /// [`Oracle::apply`], with each row's [`PolicyAgent::group_shifts`] (`[rows * groups]`) for a
+    /// budget that picks by [`BudgetPick::Suggestion`].
+    pub fn apply_with_shifts(
+        &self,
+        schema: &ConceptSchema,
+        predicted: &[f32],
+        oracle: &[f32],
+        valid: &[f32],
+        shifts: Option<&[f64]>,
+        overrides: &mut NodeOverrides,
+    ) {
         let j = schema.len();
+        let groups = schema.groups.len();
         let mut row = vec![0.0f32; j];
         for d in 0..predicted.len() / j.max(1) {
             let span = d * j..(d + 1) * j;
@@ -182,9 +238,11 @@ impl Oracle {
                         self.concepts.contains(&g.concept)
                             && valid[at(g.offset)] != 0.0
                             && overrides.mask[at(g.offset)] == 0.0
+                            && self.only.as_ref().is_none_or(|o| o[at(g.offset)])
                     })
                     .collect();
-                let picked = budget.pick(schema, &watched, &predicted[span.clone()]);
+                let row_shifts = shifts.map(|s| &s[d * groups..(d + 1) * groups]);
+                let picked = budget.pick(schema, &watched, &predicted[span.clone()], row_shifts);
                 for (gi, g) in schema.groups.iter().enumerate() {
                     if !picked.contains(&gi) {
                         row[g.offset..g.offset + g.len].fill(0.0);
@@ -192,7 +250,11 @@ impl Oracle {
                 }
             }
             for (i, &m) in span.zip(&row) {
-                if m != 0.0 && valid[i] != 0.0 && overrides.mask[i] == 0.0 {
+                if m != 0.0
+                    && valid[i] != 0.0
+                    && overrides.mask[i] == 0.0
+                    && self.only.as_ref().is_none_or(|o| o[i])
+                {
                     overrides.mask[i] = 1.0;
                     overrides.values[i] = oracle[i];
                 }
@@ -225,6 +287,28 @@ pub struct AgentStep {
     /// Where anything was forced: the action probabilities the same state gives without any
     /// intervention (one more pass through the heads), `[n_defenders * 6]`; empty otherwise.
     pub probs_plain: Vec<f32>,
+}
+
+/// A [`PolicyAgent`]'s recurrent state on the host: all that resuming it exactly at a step needs
+/// (rewind and blame keep one per recorded step).
+#[derive(Clone, Debug, PartialEq)]
+pub struct AgentSnapshot {
+    rows: usize,
+    hidden: Vec<f32>,
+    cell: Vec<f32>,
+    episode_start: bool,
+}
+
+impl AgentSnapshot {
+    /// Defender rows it holds.
+    pub fn rows(&self) -> usize {
+        self.rows
+    }
+
+    /// Bytes it holds (its own size and its buffers).
+    pub fn bytes(&self) -> usize {
+        std::mem::size_of::<Self>() + (self.hidden.capacity() + self.cell.capacity()) * 4
+    }
 }
 
 /// A policy playing one env's defenders.
@@ -311,15 +395,54 @@ impl PolicyAgent {
         sampling: Sampling,
         rng: &mut Rng,
     ) -> AgentStep {
+        self.redo_last(step, None, None, sampling, rng)
+    }
+
+    /// The last step again under other operator overrides and oracle: the heads run once more on
+    /// that step's halfway point (nothing is re-encoded, the recurrent state does not change), the
+    /// oracle sees the step's own predictions, and the actions are drawn from `rng`. With `rng` in
+    /// the state the step drew from, this is what [`PolicyAgent::act_with_oracle`] would have
+    /// returned under them, so a change made while paused applies to the step on screen. `step`
+    /// is what the agent returned for it; returned unchanged before the first step.
+    pub fn redo_last(
+        &mut self,
+        step: &AgentStep,
+        overrides: Option<&NodeOverrides>,
+        oracle: Option<&Oracle>,
+        sampling: Sampling,
+        rng: &mut Rng,
+    ) -> AgentStep {
         let Some((encoded, _)) = self.last.clone() else {
             return step.clone();
         };
         let rows = self.n_defenders;
         let j = self.policy.schema().len();
-        let out = self.policy.heads(encoded.clone(), None);
+        let combined = self.combine(
+            &encoded,
+            overrides,
+            oracle,
+            &step.predicted,
+            &step.oracle,
+            &step.valid,
+        );
+        let intervention = self.intervention(combined.as_ref());
+        let probs_plain: Vec<f32> = match &intervention {
+            Some(_) => probabilities(self.policy.heads(encoded.clone(), None).logits),
+            None => Vec::new(),
+        };
+        let out = self.policy.heads(encoded.clone(), intervention.as_ref());
         let probs: Vec<f32> = probabilities(out.logits);
         let values: Vec<f32> = out.value.into_data().try_to_vec().expect("f32 values");
-        self.last = Some((encoded, NodeOverrides::none(rows, j)));
+        let applied: Vec<f32> = out.applied.map_or_else(Vec::new, |t| {
+            t.into_data().try_to_vec::<f32>().expect("f32 concepts")
+        });
+        let forced = combined
+            .as_ref()
+            .map_or_else(|| vec![0.0; rows * j], |c| c.mask.clone());
+        self.last = Some((
+            encoded,
+            combined.unwrap_or_else(|| NodeOverrides::none(rows, j)),
+        ));
         let actions = probs
             .chunks_exact(Action::COUNT)
             .map(|p| Action::from_index(choose(p, sampling, rng)))
@@ -329,12 +452,122 @@ impl PolicyAgent {
             probs,
             values,
             predicted: step.predicted.clone(),
-            applied: step.predicted.clone(),
+            applied,
             oracle: step.oracle.clone(),
             valid: step.valid.clone(),
-            forced: vec![0.0; rows * j],
-            probs_plain: Vec::new(),
+            forced,
+            probs_plain,
         }
+    }
+
+    /// The nodes forced on all rows: the operator's overrides, with the oracle's corrections of
+    /// `predicted` (against `truth`, where `valid`) laid under them; `predicted` is empty where
+    /// the oracle does not act (a model without concepts, or no oracle).
+    fn combine(
+        &self,
+        encoded: &Encoded,
+        overrides: Option<&NodeOverrides>,
+        oracle: Option<&Oracle>,
+        predicted: &[f32],
+        truth: &[f32],
+        valid: &[f32],
+    ) -> Option<NodeOverrides> {
+        let schema = self.policy.schema();
+        let (rows, j) = (self.n_defenders, schema.len());
+        match oracle.filter(|o| j > 0 && o.acts_on(schema) && !predicted.is_empty()) {
+            Some(o) => {
+                let mut combined = overrides
+                    .cloned()
+                    .unwrap_or_else(|| NodeOverrides::none(rows, j));
+                let suggests = o
+                    .budget
+                    .as_ref()
+                    .is_some_and(|b| b.pick == BudgetPick::Suggestion);
+                let shifts = suggests.then(|| self.group_shifts(encoded));
+                o.apply_with_shifts(
+                    schema,
+                    predicted,
+                    truth,
+                    valid,
+                    shifts.as_deref(),
+                    &mut combined,
+                );
+                Some(combined)
+            }
+            None => overrides.cloned(),
+        }
+    }
+
+    /// [`PolicyAgent::group_shifts`] at the last step (the suggestion rule's movement term, which
+    /// the dashboard shows); `None` before the first step.
+    pub fn last_group_shifts(&self) -> Option<Vec<f64>> {
+        self.last
+            .as_ref()
+            .map(|(encoded, _)| self.group_shifts(encoded))
+    }
+
+    /// Per row and concept group (`[rows * groups]`), how far forcing the group could move the
+    /// row's action distribution at the step `encoded` is the halfway point of: the largest total
+    /// variation distance from the plain distribution over the group's options (each choice of a
+    /// discrete group, [`CONTINUOUS_OPTIONS`] values over a continuous one's bounds). The heads
+    /// run once for the plain rows and once per row for all its options; nothing is re-encoded.
+    pub fn group_shifts(&self, encoded: &Encoded) -> Vec<f64> {
+        let schema = self.policy.schema();
+        let (rows, j, groups) = (self.n_defenders, schema.len(), schema.groups.len());
+        let mut out = vec![0.0f64; rows * groups];
+        if j == 0 || groups == 0 {
+            return out;
+        }
+        let plain = probabilities(self.policy.heads(encoded.clone(), None).logits);
+        // Every option of every group, as node patterns of one row.
+        let mut owner = Vec::new();
+        let mut mask = Vec::new();
+        let mut values = Vec::new();
+        for (gi, g) in schema.groups.iter().enumerate() {
+            for o in group_options(g) {
+                let (mut m, mut v) = (vec![0.0f32; j], vec![0.0f32; j]);
+                for (i, x) in o {
+                    m[i] = 1.0;
+                    v[i] = x;
+                }
+                mask.extend(m);
+                values.extend(v);
+                owner.push(gi);
+            }
+        }
+        let k = owner.len();
+        let intervention = Intervention {
+            mask: Tensor::from_data(TensorData::new(mask, [k, j]), &self.device),
+            values: Tensor::from_data(TensorData::new(values, [k, j]), &self.device),
+        };
+        let a = Action::COUNT;
+        for r in 0..rows {
+            let out_r = self
+                .policy
+                .heads(encoded.repeat_row(r, k), Some(&intervention));
+            let p = probabilities(out_r.logits);
+            let base = &plain[r * a..(r + 1) * a];
+            for (o, &gi) in owner.iter().enumerate() {
+                let tv = 0.5
+                    * p[o * a..(o + 1) * a]
+                        .iter()
+                        .zip(base)
+                        .map(|(x, y)| (x - y).abs() as f64)
+                        .sum::<f64>();
+                let cell = &mut out[r * groups + gi];
+                *cell = cell.max(tv);
+            }
+        }
+        out
+    }
+
+    /// The intervention tensors of `combined`, where it forces anything.
+    fn intervention(&self, combined: Option<&NodeOverrides>) -> Option<Intervention> {
+        let (rows, j) = (self.n_defenders, self.policy.schema().len());
+        combined.filter(|o| o.any() && j > 0).map(|o| Intervention {
+            mask: Tensor::from_data(TensorData::new(o.mask.clone(), [rows, j]), &self.device),
+            values: Tensor::from_data(TensorData::new(o.values.clone(), [rows, j]), &self.device),
+        })
     }
 
     /// The policy.
@@ -345,6 +578,76 @@ impl PolicyAgent {
     /// Forgets the recurrent state: the next step is the first of an episode.
     pub fn reset(&mut self) {
         self.episode_start = true;
+    }
+
+    /// Its recurrent state, copied to the host.
+    pub fn snapshot(&self) -> AgentSnapshot {
+        let read =
+            |t: &Tensor<2>| -> Vec<f32> { t.clone().into_data().try_to_vec().expect("f32 state") };
+        AgentSnapshot {
+            rows: self.n_defenders,
+            hidden: read(&self.state.hidden),
+            cell: read(&self.state.cell),
+            episode_start: self.episode_start,
+        }
+    }
+
+    /// Puts back a state [`PolicyAgent::snapshot`] took (of an agent with as many rows); the
+    /// next step continues from it. What-if previews of the step before are forgotten.
+    pub fn restore(&mut self, snap: &AgentSnapshot) {
+        assert_eq!(snap.rows, self.n_defenders, "a snapshot of another agent");
+        let hidden = snap.hidden.len() / snap.rows.max(1);
+        let put = |v: &[f32]| {
+            Tensor::<2>::from_data(
+                TensorData::new(v.to_vec(), [snap.rows, hidden]),
+                &self.device,
+            )
+        };
+        self.state = LstmState {
+            hidden: put(&snap.hidden),
+            cell: put(&snap.cell),
+        };
+        self.episode_start = snap.episode_start;
+        self.last = None;
+    }
+
+    /// Puts a one-env snapshot into lane `e` (rows `e * nd ..`) for each `(e, snapshot)`, the
+    /// other lanes unchanged: how a batch of branches starts each at its own step.
+    pub fn restore_lanes(&mut self, lanes: &[(usize, &AgentSnapshot)]) {
+        if lanes.is_empty() {
+            return;
+        }
+        let nd = lanes[0].1.rows;
+        let rows = self.n_defenders;
+        let mut hidden: Vec<f32> = self
+            .state
+            .hidden
+            .clone()
+            .into_data()
+            .try_to_vec()
+            .expect("f32");
+        let mut cell: Vec<f32> = self
+            .state
+            .cell
+            .clone()
+            .into_data()
+            .try_to_vec()
+            .expect("f32");
+        let width = hidden.len() / rows.max(1);
+        for &(e, snap) in lanes {
+            assert_eq!(snap.rows, nd, "snapshots of one team size");
+            assert!((e + 1) * nd <= rows, "lane {e} out of {rows} rows");
+            let span = e * nd * width..(e + 1) * nd * width;
+            hidden[span.clone()].copy_from_slice(&snap.hidden);
+            cell[span].copy_from_slice(&snap.cell);
+        }
+        let put =
+            |v: Vec<f32>| Tensor::<2>::from_data(TensorData::new(v, [rows, width]), &self.device);
+        self.state = LstmState {
+            hidden: put(hidden),
+            cell: put(cell),
+        };
+        self.last = None;
     }
 
     /// Chooses the defenders' actions for the current state of `env`, under operator overrides.
@@ -431,28 +734,15 @@ impl PolicyAgent {
         let obs = Tensor::<3>::from_data(TensorData::new(obs, [rows, 1, obs_len]), &self.device);
         let starts = Tensor::<2>::from_data(TensorData::new(start_rows, [rows, 1]), &self.device);
         let encoded = self.policy.encode(obs, starts, self.state.clone());
-        let oracle_on = oracle.filter(|o| j > 0 && o.acts_on(schema));
-        let combined = match (oracle_on, &encoded.predicted) {
-            (Some(o), Some(pred)) => {
-                let pred: Vec<f32> = pred.clone().into_data().try_to_vec().expect("f32 concepts");
-                let mut combined = overrides
-                    .cloned()
-                    .unwrap_or_else(|| NodeOverrides::none(rows, j));
-                o.apply(schema, &pred, &truth, &valid, &mut combined);
-                Some(combined)
-            }
-            _ => overrides.cloned(),
+        let predicted = match (
+            oracle.filter(|o| j > 0 && o.acts_on(schema)),
+            &encoded.predicted,
+        ) {
+            (Some(_), Some(pred)) => pred.clone().into_data().try_to_vec().expect("f32 concepts"),
+            _ => Vec::new(),
         };
-        let intervention = combined
-            .as_ref()
-            .filter(|o| o.any() && j > 0)
-            .map(|o| Intervention {
-                mask: Tensor::from_data(TensorData::new(o.mask.clone(), [rows, j]), &self.device),
-                values: Tensor::from_data(
-                    TensorData::new(o.values.clone(), [rows, j]),
-                    &self.device,
-                ),
-            });
+        let combined = self.combine(&encoded, overrides, oracle, &predicted, &truth, &valid);
+        let intervention = self.intervention(combined.as_ref());
         let probs_plain: Vec<f32> = match &intervention {
             Some(_) => probabilities(self.policy.heads(encoded.clone(), None).logits),
             None => Vec::new(),
@@ -730,6 +1020,24 @@ mod tests {
         assert_eq!(
             forced(&oracle(budget(4, BudgetPick::Random, 0.3))),
             unbudgeted
+        );
+        // The suggestion rule weighs each group's uncertainty by how far forcing it moves the
+        // actions: Range 1 (0.05) that would move them by 0.9 beats Range 2 (0.45 x 0.05) and
+        // the Positions (0.3 x 0.1); without shifts it is the uncertainty alone.
+        let shifts = [0.9, 0.05, 0.1, 0.1];
+        let mut o = NodeOverrides::none(1, 6);
+        oracle(budget(1, BudgetPick::Suggestion, 0.3)).apply_with_shifts(
+            &schema,
+            &pred,
+            &truth,
+            &valid,
+            Some(&shifts),
+            &mut o,
+        );
+        assert_eq!(o.mask, [1.0, 1.0, 0.0, 0.0, 0.0, 0.0]);
+        assert_eq!(
+            forced(&oracle(budget(1, BudgetPick::Suggestion, 0.3))),
+            forced(&oracle(budget(1, BudgetPick::Uncertainty, 0.3)))
         );
         // Random picks exactly k groups' worth, repeatably.
         let r = forced(&oracle(budget(2, BudgetPick::Random, 0.3)));

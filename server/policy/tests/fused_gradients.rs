@@ -105,7 +105,17 @@ impl Case {
     }
 }
 
+/// burn's seed is the backend's, shared by the tests that run at once in this process: each test
+/// holds this while it seeds and draws, so that another's draws cannot come in between (which made
+/// the initial weights, and so the rounding the tolerances allow for, differ from run to run).
+static SEEDED: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn seeded() -> std::sync::MutexGuard<'static, ()> {
+    SEEDED.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 fn check(variant: Variant, parts: usize) {
+    let _seeded = seeded();
     let device = Device::flex().autodiff();
     device.seed(7);
     let config = ModelConfig::variant(variant, 28, 2);
@@ -199,6 +209,7 @@ fn fused_pass_split_over_parts_matches_burn() {
 fn fused_running_statistics_follow_the_batch_like_burn() {
     let config = ModelConfig::variant(Variant::Soft, 28, 2);
     let c = case(&config, 4, 8, 3);
+    let _seeded = seeded();
     let device = Device::flex().autodiff();
     device.seed(5);
     let burn_policy = ConceptPolicy::init(config.clone(), &device);

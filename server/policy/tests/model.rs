@@ -612,3 +612,55 @@ fn a_model_knows_the_team_sizes_it_plays() {
     let unequal = ModelConfig::variant(Variant::Base, 35, 3).teams();
     assert_eq!((unequal.defenders, unequal.attackers), (2, 3));
 }
+
+#[test]
+fn group_shifts_are_the_largest_preview_distance_from_the_plain_distribution() {
+    use intervene_policy::agent::{group_options, PolicyAgent, Sampling};
+    use intervene_sim::rng::Rng;
+    use intervene_sim::{Env, GameConfig, StrategyChoice};
+    let root = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let device = intervene_policy::device::cpu();
+    let policy = intervene_policy::load_policy(&root.join("assets/models/hard-2v2"), &device)
+        .expect("the shipped hard 2v2 model");
+    let mut env = Env::new(
+        GameConfig::sim(),
+        policy.config.teams(),
+        StrategyChoice::Sampled,
+    )
+    .unwrap();
+    env.reset(3);
+    let mut agent = PolicyAgent::new(&policy, 2, &device);
+    let mut rng = Rng::new(1);
+    let step = agent.act(&env, None, Sampling::Sample, &mut rng);
+    let shifts = agent.last_group_shifts().unwrap();
+    let schema = policy.schema();
+    let groups = schema.groups.len();
+    assert_eq!(shifts.len(), 2 * groups);
+    for d in 0..2 {
+        let plain = &step.probs[d * 6..(d + 1) * 6];
+        for (gi, g) in schema.groups.iter().enumerate() {
+            let options = group_options(g);
+            let previews = agent.preview(d, &options).unwrap();
+            let largest = previews
+                .iter()
+                .map(|p| {
+                    0.5 * p
+                        .iter()
+                        .zip(plain)
+                        .map(|(a, b)| (a - b).abs() as f64)
+                        .sum::<f64>()
+                })
+                .fold(0.0, f64::max);
+            let got = shifts[d * groups + gi];
+            assert!(
+                (got - largest).abs() < 1e-5,
+                "defender {d}, {}: {got} against {largest}",
+                g.label
+            );
+        }
+    }
+    assert!(
+        shifts.iter().any(|&s| s > 0.01),
+        "some group moves the actions: {shifts:?}"
+    );
+}

@@ -913,6 +913,64 @@ impl Env {
         }
     }
 
+    /// Whether `other` is in exactly this state: every field a future step reads (the bodies and
+    /// scripts, the three streams, the action pipeline, the tags, the concepts, the rewards and
+    /// the sensed poses) is equal, so that both will play the same steps given the same actions.
+    /// The rules and teams are assumed to be the same (both copies of one game).
+    pub fn same_state(&self, other: &Env) -> bool {
+        self.seed == other.seed
+            && self.strategy == other.strategy
+            && self.steps == other.steps
+            && self.outcome == other.outcome
+            && self.bodies == other.bodies
+            && self.scripts == other.scripts
+            && self.attacker_rng == other.attacker_rng
+            && self.noise_rng == other.noise_rng
+            && self.chosen == other.chosen
+            && self.executed == other.executed
+            && self.pending == other.pending
+            && self.pending_row == other.pending_row
+            && self.tags == other.tags
+            && self.tagged_now == other.tagged_now
+            && self.forces == other.forces
+            && self.turns == other.turns
+            && self.in_range == other.in_range
+            && self.bearing == other.bearing
+            && self.position == other.position
+            && self.targets == other.targets
+            && self.nearest == other.nearest
+            && self.turn_gain == other.turn_gain
+            && self.rewards == other.rewards
+            && self.seen == other.seen
+    }
+
+    /// Bytes one copy of it holds: its own size and its heap buffers (what a snapshot of a step
+    /// costs).
+    pub fn footprint(&self) -> usize {
+        fn heap<T>(v: &Vec<T>) -> usize {
+            v.capacity() * std::mem::size_of::<T>()
+        }
+        std::mem::size_of::<Self>()
+            + self.cfg.profile.capacity()
+            + heap(&self.bodies)
+            + heap(&self.scripts)
+            + heap(&self.chosen)
+            + heap(&self.executed)
+            + heap(&self.pending)
+            + heap(&self.tags)
+            + heap(&self.tagged_now)
+            + heap(&self.forces)
+            + heap(&self.turns)
+            + heap(&self.in_range)
+            + heap(&self.bearing)
+            + heap(&self.position)
+            + heap(&self.targets)
+            + heap(&self.nearest)
+            + heap(&self.turn_gain)
+            + heap(&self.rewards)
+            + heap(&self.seen)
+    }
+
     /// A hash of the episode so far (bodies, step, outcome), for determinism checks.
     pub fn state_hash(&self) -> u64 {
         let mut h = Fnv::default();

@@ -53,10 +53,15 @@ pub fn budget_curves(
         let mut series = Vec::new();
         for (name, checkpoints) in models {
             let seeds_of: Vec<u64> = checkpoints.iter().map(|c| c.0).collect();
-            for pick in [BudgetPick::Uncertainty, BudgetPick::Random] {
+            for pick in [
+                BudgetPick::Uncertainty,
+                BudgetPick::Random,
+                BudgetPick::Suggestion,
+            ] {
                 let pick_name = match pick {
                     BudgetPick::Uncertainty => "uncertainty",
                     BudgetPick::Random => "random",
+                    BudgetPick::Suggestion => "suggestion",
                 };
                 let mut win_rate: Vec<Vec<f64>> = Vec::new();
                 for (_, policy) in checkpoints {
@@ -125,35 +130,55 @@ pub fn budget_curves(
         });
     }
     write_figure(&out.join("budget"), &charts, 2)?;
-    // Uncertainty against random, paired by seed.
+    // Each pick against the others, paired by seed: uncertainty against random, and the
+    // suggestion rule against both.
     let mut claims = Vec::new();
-    for unc in curves.iter().filter(|c| c.pick == "uncertainty") {
-        let Some(rnd) = curves
-            .iter()
-            .find(|c| c.pick == "random" && c.model == unc.model && c.profile == unc.profile)
-        else {
-            continue;
-        };
-        let ks = unc.win_rate.len();
-        if ks < 3 {
-            continue;
-        }
-        let area = |c: &BudgetCurve| -> Vec<f64> {
-            (0..c.seeds.len())
-                .map(|i| (1..ks - 1).map(|k| c.win_rate[k][i]).sum::<f64>() / (ks - 2) as f64)
-                .collect()
-        };
-        claims.push(Claim::paired(
+    let pairs = [
+        (
+            "uncertainty",
+            "random",
             "the uncertainty-picked oracle beats the random-picked one",
-            &format!("{} `{}`", unc.model, unc.profile),
-            &unc.seeds,
-            ("uncertainty", &area(unc)),
-            ("random", &area(rnd)),
-        ));
+        ),
+        (
+            "suggestion",
+            "uncertainty",
+            "the suggestion-picked oracle beats the uncertainty-picked one",
+        ),
+        (
+            "suggestion",
+            "random",
+            "the suggestion-picked oracle beats the random-picked one",
+        ),
+    ];
+    for (x, y, claim) in pairs {
+        for unc in curves.iter().filter(|c| c.pick == x) {
+            let Some(rnd) = curves
+                .iter()
+                .find(|c| c.pick == y && c.model == unc.model && c.profile == unc.profile)
+            else {
+                continue;
+            };
+            let ks = unc.win_rate.len();
+            if ks < 3 {
+                continue;
+            }
+            let area = |c: &BudgetCurve| -> Vec<f64> {
+                (0..c.seeds.len())
+                    .map(|i| (1..ks - 1).map(|k| c.win_rate[k][i]).sum::<f64>() / (ks - 2) as f64)
+                    .collect()
+            };
+            claims.push(Claim::paired(
+                claim,
+                &format!("{} `{}`", unc.model, unc.profile),
+                &unc.seeds,
+                (x, &area(unc)),
+                (y, &area(rnd)),
+            ));
+        }
     }
     verdict::decide(&mut claims);
     let mut md = format!(
-        "# Intervention budget, over seeds\n\nThe corrective oracle may look at no more than k concept groups per defender and step, picked without seeing the truth: by the model's uncertainty (a discrete group's 1 - max probability; a continuous concept's miss rate, measured per checkpoint on 200 calibration episodes from seed {calibration_seed}, since the model has no error head) or uniformly at random. Win rate over {episodes} episodes from seed {seed} per seed and k, sampled actions; the cells are the mean over seeds (each seed's figure is in `budget.json`).\n\n| model | profile | pick | seeds | mean win rate over seeds by k (0 to every group) |\n|---|---|---|---|---|\n"
+        "# Intervention budget, over seeds\n\nThe corrective oracle may look at no more than k concept groups per defender and step, picked without seeing the truth: by the model's uncertainty (a discrete group's 1 - max probability; a continuous concept's miss rate, measured per checkpoint on 200 calibration episodes from seed {calibration_seed}, since the model has no error head), uniformly at random, or by the suggestion rule (that uncertainty times the largest total variation distance by which forcing one of the group's options moves the defender's action distribution at that step, from the same halfway point: what the model itself knows, no truth and no future). Win rate over {episodes} episodes from seed {seed} per seed and k, sampled actions; the cells are the mean over seeds (each seed's figure is in `budget.json`).\n\n| model | profile | pick | seeds | mean win rate over seeds by k (0 to every group) |\n|---|---|---|---|---|\n"
     );
     for c in &curves {
         let cells: Vec<String> = c
@@ -174,7 +199,7 @@ pub fn budget_curves(
     }
     let _ = writeln!(
         md,
-        "\nUncertainty against random, paired by seed: per seed, the mean win rate over the budgets strictly between none and all; the paired t-test, the exact sign-flip test beside it, and Holm's correction over these {} comparisons (they are beyond the paper, so not in `claims.md`'s family).\n\n| setup | uncertainty minus random, mean over seeds [95% CI] | seeds improved | paired t p; sign-flip p | verdict |\n|---|---|---|---|---|",
+        "\nThe picks against each other, paired by seed (uncertainty against random, the suggestion rule against both): per seed, the mean win rate over the budgets strictly between none and all; the paired t-test, the exact sign-flip test beside it, and Holm's correction over these {} comparisons (they are beyond the paper, so not in `claims.md`'s family).\n\n| comparison | setup | first minus second, mean over seeds [95% CI] | seeds improved | paired t p; sign-flip p | verdict |\n|---|---|---|---|---|---|",
         claims.len()
     );
     for c in &claims {
@@ -186,7 +211,9 @@ pub fn budget_curves(
                 .count();
         let _ = writeln!(
             md,
-            "| {} | {:+.3} [{:+.3}, {:+.3}] | {improved} of {} {} | {}; {} | {} |",
+            "| {} against {} | {} | {:+.3} [{:+.3}, {:+.3}] | {improved} of {} {} | {}; {} | {} |",
+            c.x.name,
+            c.y.name,
             c.setup,
             c.effect.value,
             c.effect.low,
@@ -197,11 +224,13 @@ pub fn budget_curves(
             c.permutation_p.map_or("-".into(), p_cell),
             match c.verdict {
                 verdict::Verdict::Reproduced => format!(
-                    "uncertainty better ({})",
+                    "{} better ({})",
+                    c.x.name,
                     crate::format::p_phrase("Holm p", c.holm_p)
                 ),
                 verdict::Verdict::OtherWay => format!(
-                    "random better ({})",
+                    "{} better ({})",
+                    c.y.name,
                     crate::format::p_phrase("Holm p", c.holm_p)
                 ),
                 verdict::Verdict::Level =>

@@ -1,48 +1,29 @@
 //! `intervene study`: the reproduction study's tables and figures from trained runs over seeds
-//! (issue "The reproduction study"; paper Section 6, Table 1 and Figure 3).
+//! (paper Section 6, Tables 1 and 3, Figures 3 and 4), with the training seed as the unit of
+//! replication: a seed's figure is its checkpoint's over `-n` episodes, and models are compared
+//! over seeds ([`verdict`], `intervene_stats::seeds`).
 //!
-//! Runs are found at `RUNS/<teams>/<variant>/seed-<k>/`, each with a checkpoint (`best/`, else
-//! `latest/`, else the folder itself) and, for the learning curves, `metrics.jsonl`. What it writes
-//! into `OUT/`:
-//! - `table1.md`, `table1.json`: per team size, profile (`sim`, and `real` at severity 1) and
-//!   model, the win rate as mean (std) over seeds, the win rate with the paper's corrective oracle
-//!   on every concept the model has, and the concept errors; Fisher's exact test of hard against
-//!   base and against soft, seed by seed (the k-th seed of each) and pooled over seeds; McNemar's
-//!   exact test of intervened against plain on the same episodes, pooled over seeds; every p-value
-//!   of the table also after Holm's correction across the table;
-//! - `fig3-<teams>.svg` / `.png`: the evaluation win rate during training against environment
-//!   steps, mean over seeds with a band from the lowest to the highest seed, per model;
-//!   `fig3.md`: steps to a win rate of 0.8 (sample efficiency) and the spread of the final win
-//!   rates over seeds (stability).
+//! Runs are found at `RUNS/<teams>/<variant>/seed-<k>/` ([`runs`]); a run still training (a
+//! `latest/` but no `done`) is left out and named. [`study`] writes into `OUT/`, in order:
+//! - `table1.md` / `.json` ([`table1`]): win rates over seeds, the oracle's gain paired by seed,
+//!   concept errors, hard against base and soft;
+//! - `table3-concepts.md`, `frame.md`, `table3-interventions.md` ([`ablations`]);
+//! - `fig3-<teams>.svg` / `.png`, `fig3.md` / `.json` ([`figure3`]): learning curves over seeds;
+//! - `fig4.md`, `budget.md` and their figures ([`effects`], [`figure4`], [`budget`]), over every
+//!   seed of hard (and soft) 2v2 and 3v3;
+//! - `blame.md` / `.json` ([`blame_table`]): which concept errors decide the hard models' lost
+//!   episodes, on `sim` and `real`, over seeds;
+//! - `claims.md` / `.json` ([`claims`], [`verdict`]): the paper's claims tested over seeds, Holm
+//!   over the claims only;
+//! - `summary.md` ([`report`]), and with `--readme FILE` the README's marked results section.
 //!
-//! - `claims.md`: each of the paper's claims that these runs can test, reproduced or not, with
-//!   its figures and its Holm-adjusted p-value, and the claims they cannot test yet;
-//! - `table3-interventions.md`: the paper's intervention ablation (Table 3, right): the hard
-//!   model's win rate with the corrective oracle on a subset of its concepts (none; R, S, T;
-//!   R, T, P, O; P, O; all), mean (std) over seeds, on `sim` and `real`.
-//!
-//! - `table3-concepts.md`: the concept ablations (hard models trained on R, S, T; R, T, P, O;
-//!   P, O; runs named `abl-rst`, `abl-rtpo`, `abl-po`) against the full hard model;
-//! - `frame.md`: the observation-frame ablation (`hard-world`, `base-world` against the
-//!   egocentric `hard` and `base`);
-//! - `summary.md`: the runs the tables rest on (and those left out), Table 1's win rates in one
-//!   table, and the claims; with `--readme FILE` it also replaces the section of FILE between
-//!   the `<!-- intervene study: begin -->` and `<!-- intervene study: end -->` lines, so the
-//!   README's results come from this output;
-//! - `fig4.md`, `fig4-strategy.svg` / `.png`, `budget.md`, `budget.svg` / `.png`: the behavioural
-//!   effects of interventions and the intervention-budget curves ([`crate::effects`], [`crate::figure4`], [`crate::budget`]), on
-//!   the best seed of each hard (and soft) model.
-//!
-//! A run still training (a `latest/` checkpoint but no `done` marker) is left out, and said so.
-//! The best seed of a model (the shipped one, and the one Figure 4 and the budget curves use) is
-//! the one whose checkpoint wins most often on `sim` over `-n` episodes of its own seed family,
-//! `SEED_CHOICE_SEED` ([`seed_choice`]); each run's `best/` itself was picked within the run on
-//! the selection episodes (`best/eval.json`, seed family `SELECTION_SEED`).
-//!
-//! Evaluation episodes take their seeds from `--seed` (default 2027), a family training (which
-//! uses the run's seed), selection (`SELECTION_SEED`) and the choice between seeds never use.
+//! `--ship DIR` copies each model's best seed ([`ship`]: the one that wins most often on `sim`
+//! over `-n` episodes of its own seed family, `SEED_CHOICE_SEED`); no table or figure rests on
+//! that choice. Evaluation episodes take their seeds from `--seed` (default 2027), a family that
+//! training, selection (`SELECTION_SEED`) and the seed choice never use.
 
 pub mod ablations;
+pub mod blame_table;
 pub mod budget;
 pub mod claims;
 pub mod effects;
@@ -108,6 +89,7 @@ pub fn study(req: StudyRequest) -> Result<()> {
     let learning = figure3::write_figure3(&req, &runs)?;
     ablations::write_intervention_ablation(&req, &table_rows, &runs)?;
     let effects = effects::write_effects(&req, &runs)?;
+    blame_table::write_blame_table(&req, &runs)?;
     let mut claims = claims::build(claims::ClaimInputs {
         rows: &table_rows,
         ablations: &ablation_rows,
