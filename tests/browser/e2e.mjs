@@ -91,6 +91,24 @@ async function main() {
     return `step ${s0} -> ${await stepOf('arena-main')}`;
   });
 
+  await check('a suggested check appears once the model is calibrated, marks one roster cell, and Show opens its card', async () => {
+    await waitFor(
+      page,
+      'a suggestion',
+      () => document.getElementById('suggestion').dataset.status === 'ready' && !!document.querySelector('[data-testid="suggestion-pick"]'),
+      null,
+      snapshot,
+    );
+    const pick = await page.evaluate(() => window.intervene.state.latest.main.suggestion.pick);
+    const marked = await page.evaluate(() => [...document.querySelectorAll('#roster td[data-suggested="true"]')].map((td) => td.dataset.testid));
+    if (marked.length !== 1 || !marked[0].startsWith(`roster-${pick.defender}-`)) {
+      throw new Error(`expected defender ${pick.defender}'s one suggested cell, got ${JSON.stringify(marked)}`);
+    }
+    await page.click('[data-testid="suggestion-show"]');
+    await waitFor(page, `defender ${pick.defender}'s card`, (d) => document.body.dataset.selected === String(d), pick.defender, snapshot);
+    return `D${pick.defender + 1} · ${pick.label} (score ${pick.score.toFixed(3)}), cell ${marked[0]}`;
+  });
+
   await check('#play runs frames and pausing stops them', async () => {
     await ensureRunning();
     const s0 = await stepOf('arena-main');

@@ -330,6 +330,17 @@ test('a frame’s probs_plain is a list of numbers or null', () => {
   assert.throws(() => P.parseServer(withPlain([0.5, 'x'])), /probs_plain/);
 });
 
+test('a frame’s suggestion has a status, and its pick a defender, a group and its figures', () => {
+  const withSuggestion = (v) => serverFixture('frame', (m) => (m.suggestion = v));
+  const pick = { defender: 1, group: 3, concept: 'orientation', opponent: 0, label: 'Orientation: opponent 1', uncertainty: 0.2, shift: 0.5, score: 0.1 };
+  assert.equal(P.parseServer(withSuggestion(null)).suggestion, null);
+  assert.equal(P.parseServer(withSuggestion({ status: 'calibrating', pick: null })).suggestion.status, 'calibrating');
+  assert.equal(P.parseServer(withSuggestion({ status: 'ready', pick })).suggestion.pick.group, 3);
+  assert.throws(() => P.parseServer(withSuggestion({ status: 'thinking', pick: null })), /status/);
+  assert.throws(() => P.parseServer(withSuggestion({ status: 'ready', pick: { ...pick, defender: -1 } })), /pick/);
+  assert.throws(() => P.parseServer(withSuggestion({ status: 'ready', pick: { ...pick, score: 'high' } })), /pick/);
+});
+
 test('a batch result names its episode and model', () => {
   const r = P.parseServer(serverFixture('batch_result', (m) => Object.assign(m, { episode: 3, model: 'hard-2v2' })));
   assert.equal(r.episode, 3);

@@ -2,7 +2,8 @@
 //   cd tests/browser && node --test ui.test.mjs
 // The URL's episode (urlstate.js), a batch result's staleness (batch.js), label placement
 // (arena.js), the option a preview pick stands for (preview.js) and the arena in words
-// (summary.js), on the shared server fixtures where a message is needed.
+// (summary.js), and how the store completes a frame with a late suggestion (store.js), on the
+// shared server fixtures where a message is needed.
 
 import test from 'node:test';
 import assert from 'node:assert/strict';
@@ -15,6 +16,7 @@ import { placeLabel } from '../../web/js/arena.js';
 import { pickOption } from '../../web/js/preview.js';
 import { describeFrame } from '../../web/js/summary.js';
 import { overrideText, oracleText } from '../../web/js/overrides.js';
+import { Store } from '../../web/js/store.js';
 
 const root = path.resolve(path.dirname(fileURLToPath(import.meta.url)), '../..');
 const fixture = (name) => JSON.parse(fs.readFileSync(path.join(root, 'tests/fixtures/protocol/server', name), 'utf8'));
@@ -105,4 +107,37 @@ test('the arena in words', () => {
   const alive = (t) => frame.agents.filter((a) => a.team === t && a.alive).length;
   assert.ok(text.startsWith(`step ${frame.step} of ${episode.arena.max_steps}: defenders ${alive('defender')} alive, attackers ${alive('attacker')} alive`), text);
   assert.match(text, /defender 1 targets A\d/);
+});
+
+test('a late suggestion completes its live frame, whether it comes before or after it', () => {
+  const frame = fixture('frame.json');
+  const update = fixture('suggestion.json');
+  assert.equal(frame.suggestion.status, 'calibrating');
+  const at = (f, step) => ({ ...structuredClone(f), step, episode: episode.episode, branch: 0 });
+  const ready = (step) => ({ ...structuredClone(update), step, episode: episode.episode, branch: 0 });
+  // After its frame: merged at once, and `frame` is emitted.
+  let s = new Store();
+  let frames = 0;
+  s.on('frame', () => frames++);
+  s.handle(episode);
+  s.handle(at(frame, 3));
+  s.handle(ready(3));
+  assert.equal(s.state.latest.main.suggestion.status, 'ready');
+  assert.equal(frames, 2);
+  // Before its frame: kept, and merged when the frame arrives.
+  s = new Store();
+  s.handle(episode);
+  s.handle(at(frame, 2));
+  s.handle(ready(3));
+  assert.equal(s.state.latest.main.suggestion.status, 'calibrating');
+  s.handle(at(frame, 3));
+  assert.equal(s.state.latest.main.suggestion.status, 'ready');
+  // Overtaken by a later step: dropped.
+  s = new Store();
+  s.handle(episode);
+  s.handle(at(frame, 4));
+  s.handle(ready(3));
+  s.handle(at(frame, 5));
+  assert.equal(s.state.latest.main.suggestion.status, 'calibrating');
+  assert.equal(s.state.pendingSuggestion, null);
 });

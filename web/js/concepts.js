@@ -440,6 +440,7 @@ export class DefenderPanel {
     /** The defender whose card is shown. */
     this.selected = 0;
     this.roster = new ConceptMatrix($('roster'), { prefix: 'roster', onSelect: (d) => this.select(d) });
+    this.suggestionEl = $('suggestion');
     this.preview = new PreviewController({
       store,
       send,
@@ -525,5 +526,34 @@ export class DefenderPanel {
       card.update(v, tv, twinView && s.forked ? twinView.action_tv[d] : null, m.rewards ? m.rewards[d] : undefined, me ? me.alive : true);
     });
     this.roster.update(m, s.overrides);
+    this.showSuggestion(m.suggestion ?? null);
+  }
+
+  /** The suggestion rule's line above the roster (hidden for a model without concepts). */
+  showSuggestion(sg) {
+    const el = this.suggestionEl;
+    el.classList.toggle('hidden', !sg);
+    el.dataset.status = sg ? sg.status : '';
+    const pick = sg && sg.status === 'ready' ? sg.pick : null;
+    const key = !sg ? '' : pick ? `${pick.defender}:${pick.group}:${fmt(pick.uncertainty, 2)}:${fmt(pick.shift, 2)}` : sg.status;
+    if (el.dataset.key === key) return;
+    el.dataset.key = key;
+    clear(el);
+    if (!sg) return;
+    if (sg.status === 'calibrating') {
+      el.append(h('span', { class: 'why' }, 'Suggested check: measuring this model’s miss rates on this game…'));
+      return;
+    }
+    if (!pick) {
+      el.append(h('span', { class: 'why' }, 'Suggested check: none (nothing left unforced that would move the actions).'));
+      return;
+    }
+    const d = pick.defender;
+    el.append(
+      'Suggested check: ',
+      h('strong', { dataset: { testid: 'suggestion-pick' } }, `D${d + 1} · ${pick.label}`),
+      h('span', { class: 'why' }, ` (P(wrong) ${fmt(pick.uncertainty, 2)} × could move its actions by ${fmt(pick.shift, 2)})`),
+      h('button', { class: 'small ghost', dataset: { testid: 'suggestion-show' }, title: `Show defender ${d + 1}'s card`, onclick: () => this.select(d) }, 'Show'),
+    );
   }
 }

@@ -20,6 +20,8 @@ export const PROFILE_SEVERITY = Object.freeze({ sim: 0, real: 1 });
 export const CONTROL_ACTIONS = Object.freeze(['play', 'pause', 'step']);
 export const OVERRIDE_MODES = Object.freeze(['hold', 'once']);
 export const PANES = Object.freeze(['main', 'twin']);
+/** A frame's `suggestion.status`: `calibrating` until the model's miss rates on the game are in. */
+export const SUGGESTION_STATUSES = Object.freeze(['ready', 'calibrating']);
 export const OUTCOMES = Object.freeze(['fort_reached', 'all_tagged', 'time_limit']);
 export const ERROR_CODES = Object.freeze(['bad_message', 'out_of_range', 'too_large', 'rate_limited', 'unsupported', 'busy']);
 
@@ -33,6 +35,7 @@ export const SERVER = Object.freeze({
   UNFORKED: 'unforked',
   BRANCHES: 'branches',
   BLAME_RESULT: 'blame_result',
+  SUGGESTION: 'suggestion',
   BATCH_PROGRESS: 'batch_progress',
   BATCH_RESULT: 'batch_result',
   PREVIEW: 'preview',
@@ -122,6 +125,15 @@ function oneOf(name, v, allowed) {
 }
 
 const CORRECTION_FIELDS = ['defender', 'concept', 'opponent', 'from_step', 'to_step'];
+
+/** A frame's (or a `suggestion` message's) suggestion: a status, and a pick or null. */
+function checkSuggestion(g, where) {
+  if (!isObject(g) || !SUGGESTION_STATUSES.includes(g.status)) fail(`${where}: a suggestion needs a status, ready or calibrating`);
+  const p = g.pick;
+  if (!absent(p) && !(isObject(p) && isUint(p.defender) && isUint(p.group) && isFiniteNumber(p.uncertainty) && isFiniteNumber(p.shift) && isFiniteNumber(p.score))) {
+    fail(`${where}: a suggestion pick needs a defender, a group, an uncertainty, a shift and a score`);
+  }
+}
 
 /** A blame correction: one defender's concept group corrected over from_step..=to_step. */
 function checkCorrection(c, where) {
@@ -411,6 +423,13 @@ const SERVER_CHECKS = {
     if (!absent(m.concept_errors) && !isObject(m.concept_errors)) fail('frame: concept_errors must be an object');
     if (!absent(m.outcome) && !(isObject(m.outcome) && OUTCOMES.includes(m.outcome.outcome))) fail('frame: bad outcome');
     if (!absent(m.twin) && !(isObject(m.twin) && isUint(m.twin.forked_at) && isUint(m.twin.branch))) fail('frame: bad twin');
+    if (!absent(m.suggestion)) checkSuggestion(m.suggestion, 'frame');
+  },
+  suggestion(m) {
+    need(m, 'episode', isUint, 'an integer');
+    need(m, 'branch', isUint, 'a branch id');
+    need(m, 'step', isUint, 'an integer');
+    checkSuggestion(m.suggestion, 'suggestion');
   },
   overrides(m) {
     need(m, 'overrides', isArray, 'a list');

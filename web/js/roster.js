@@ -2,7 +2,8 @@
 // group of the schema, each cell the group's predicted value and, where it differs, the value
 // applied to the policy (`predicted → applied`), marked when forced (F: an operator override, O:
 // the oracle) and when the prediction is wrong (against the oracle's truth, for a discrete group
-// about a living or no opponent). The main pane's table (#roster, in the side panel) selects the
+// about a living or no opponent), and the cell of the group the suggestion rule would have the
+// operator check (`frame.suggestion.pick`: a dotted outline and `?`). The main pane's table (#roster, in the side panel) selects the
 // defender whose full card is shown (a click on its column); the twin pane's (#twin-concepts)
 // shows the twin's own concepts.
 //
@@ -127,6 +128,7 @@ export class ConceptMatrix {
       x.action.textContent = v && v.action ? v.action.replace('_', ' ') : '–';
       x.th.classList.toggle('tagged', !!me && !me.alive);
     });
+    const pick = frame.suggestion ? frame.suggestion.pick : null;
     schema.groups.forEach((g, gi) => {
       const opp = g.opponent === null || g.opponent === undefined ? null : frame.agents.find((a) => a.team === 'attacker' && a.index === g.opponent);
       this.cells[gi].forEach((c, d) => {
@@ -147,14 +149,18 @@ export class ConceptMatrix {
         const wrong = g.kind === 'discrete' && (!opp || opp.alive) && p.k !== argmax(groupNodes(v.oracle, g));
         c.td.classList.toggle('forced', forced);
         c.td.classList.toggle('wrong', wrong);
+        const suggested = !!pick && pick.defender === d && pick.group === gi;
+        c.td.classList.toggle('suggested', suggested);
         c.td.dataset.forced = String(forced);
         c.td.dataset.wrong = String(wrong);
+        c.td.dataset.suggested = String(suggested);
         c.td.dataset.predicted = p.text;
         c.td.dataset.applied = a.text;
         const truth = g.kind === 'discrete' ? groupValue(g, v.oracle).text : fmt(groupNodes(v.oracle, g)[0], 2);
         c.td.title =
           `Defender ${d + 1}, ${g.label}: predicted ${p.text}, applied ${a.text}` +
-          `${forced ? (byOverride ? ' (forced by an override)' : ' (forced by the oracle)') : ''}; true ${truth}`;
+          `${forced ? (byOverride ? ' (forced by an override)' : ' (forced by the oracle)') : ''}; true ${truth}` +
+          `${suggested ? '; suggested check' : ''}`;
       });
     });
   }

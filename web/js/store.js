@@ -5,6 +5,8 @@
 //   store.handle(msg);                //       blame_result, batch_progress, batch_result, preview,
 //                                     //       error (each after the state changed)
 //
+// A `suggestion` message completes a live main frame that said `calibrating` (it emits `frame`).
+//
 // Events: `hello`, `episode`, `overrides`, `batch_progress`, `batch_result`, `preview` and `error` carry their
 // message; `frame` means the latest frames changed (a frame arrived, or the live one is back);
 // `forked` carries `{ on, changed }` whenever the twin is shown or dropped (an episode drops it).
@@ -43,6 +45,8 @@ export class Store {
       paneBranch: { main: 0, twin: null },
       /** The last "Why did it lose?" answer. */
       blame: null,
+      /** A `suggestion` message whose live frame has not come yet. */
+      pendingSuggestion: null,
     };
     this.listeners = new Map();
   }
@@ -80,6 +84,8 @@ export class Store {
       case P.SERVER.BLAME_RESULT:
         s.blame = msg;
         return this.emit('blame_result', msg);
+      case P.SERVER.SUGGESTION:
+        return this.onSuggestion(msg);
       case P.SERVER.BATCH_PROGRESS:
       case P.SERVER.BATCH_RESULT:
       case P.SERVER.PREVIEW:
@@ -103,6 +109,7 @@ export class Store {
     s.lastLive = { main: null, twin: null };
     s.maxStep = 0;
     s.blame = null;
+    s.pendingSuggestion = null;
     s.paneBranch = { main: 0, twin: null };
     this.setForked(false);
     this.emit('episode', e);
@@ -143,6 +150,7 @@ export class Store {
       hist.set(f.step, f);
       if (pane === 'main') s.maxStep = f.step;
     }
+    if (pane === 'main' && f.live) this.mergeSuggestion(f);
     s.latest[pane] = f;
     if (f.live) s.lastLive[pane] = f;
     // The frame's `playing` is the server's state when it built the frame: the last frame of an
@@ -151,6 +159,31 @@ export class Store {
     if (playing && performance.now() - s.pauseSentAt < PAUSE_GRACE_MS) playing = false;
     s.playing = playing;
     this.emit('frame', f);
+  }
+
+  /**
+   * The suggestion of a live step whose frame said `calibrating` (the model's calibration came in
+   * after it): merged into that frame, now or when it arrives (the two travel apart).
+   */
+  onSuggestion(m) {
+    const s = this.state;
+    if (!s.episode || m.episode !== s.episode.episode) return;
+    s.pendingSuggestion = m;
+    const f = s.lastLive.main;
+    if (f && this.mergeSuggestion(f)) this.emit('frame', s.latest.main);
+  }
+
+  /** Puts the pending suggestion into live main frame `f` if it is its step; true if it did. */
+  mergeSuggestion(f) {
+    const s = this.state;
+    const m = s.pendingSuggestion;
+    if (!m) return false;
+    if (f.branch !== m.branch || f.step > m.step) s.pendingSuggestion = null; // a later step came
+    if (f.branch !== m.branch || f.step !== m.step) return false;
+    s.pendingSuggestion = null;
+    if (f.suggestion && f.suggestion.status === 'ready') return false;
+    f.suggestion = m.suggestion;
+    return true;
   }
 
   /** Shows or drops the twin; a change starts the twin's record afresh. */

@@ -6,6 +6,7 @@
 //! - [`session`]: one session's logic, free of networking (episodes, twins, overrides, batches);
 //! - [`overrides`]: overrides and oracle groups as the model's (mask, values) intervention;
 //! - [`models`]: the playable checkpoints;
+//! - [`calibration`]: each model's continuous miss rates per game, for the live suggestion;
 //! - [`rerun_log`]: live Rerun streams and `.rrd` export;
 //! - [`config`]: `serve`'s settings and their validation;
 //! - [`server`]: the shared state and [`start`];
@@ -19,6 +20,7 @@
 
 #![warn(missing_docs)]
 
+pub mod calibration;
 pub mod config;
 pub mod error;
 pub mod guard;

@@ -4,12 +4,14 @@
 //! A folder that does not load (a corrupt or hostile `model.json`, weights that do not fit) is
 //! skipped with a warning naming the file and the field; the server starts with the rest.
 
+use crate::calibration::Calibrations;
 use anyhow::{Context, Result};
 use burn::tensor::Device;
 use intervene_policy::{load_policy, ConceptPolicy, ModelConfig, Variant};
 use intervene_sim::Named;
 use intervene_sim::Teams;
 use std::path::Path;
+use std::sync::Arc;
 
 /// One playable model.
 #[derive(Clone, Debug)]
@@ -22,6 +24,8 @@ pub struct Model {
     pub policy: ConceptPolicy,
     /// Trained weights, or a fresh initialisation.
     pub trained: bool,
+    /// Its miss rates per game, for the live suggestion (shared by its clones).
+    pub calibrations: Arc<Calibrations>,
 }
 
 /// Every model folder in `dir`; untrained hard, soft and base 2v2 models are added for any variant
@@ -64,6 +68,7 @@ pub fn load_models_skipping(dir: &Path, device: &Device) -> Result<(Vec<Model>, 
                 teams,
                 policy: policy.valid(),
                 trained: true,
+                calibrations: Arc::default(),
             });
         }
     }
@@ -83,6 +88,7 @@ pub fn load_models_skipping(dir: &Path, device: &Device) -> Result<(Vec<Model>, 
                 teams,
                 policy: policy.valid(),
                 trained: false,
+                calibrations: Arc::default(),
             });
         }
     }

@@ -401,6 +401,9 @@ pub enum ServerMessage {
     Unforked {},
     /// What "Why did it lose?" found.
     BlameResult(BlameView),
+    /// The live step's suggestion, once the model's calibration on the game came in (the frame
+    /// of that step said `calibrating`).
+    Suggestion(SuggestionUpdate),
     /// The episode's branches, which one the main pane shows and which one is compared; sent
     /// whenever one starts, ends, is switched to or deleted.
     Branches(BranchTree),
@@ -686,6 +689,9 @@ pub struct Frame {
     pub outcome: Option<OutcomeView>,
     /// Comparison with the other twin, when forked.
     pub twin: Option<TwinView>,
+    /// The concept group the suggestion rule would have the operator check now (main pane, a
+    /// model with concepts; none on the twin pane and for `base`).
+    pub suggestion: Option<SuggestionView>,
 }
 
 /// One agent.
@@ -785,6 +791,66 @@ pub struct TwinView {
     pub diverged_at: Option<u32>,
     /// Per defender: total variation distance between the twins' action distributions.
     pub action_tv: Vec<f32>,
+}
+
+/// The suggestion rule at this step (`intervene_policy::suggest`): of every defender's concept
+/// groups not already forced and about an agent still in play, the one whose uncertainty times
+/// the largest distance by which forcing it could move the defender's action distribution is
+/// largest. What the model itself knows: never the step's truth, nor the future.
+#[derive(Clone, Debug, Serialize, JsonSchema)]
+pub struct SuggestionView {
+    /// `ready`, or `calibrating` while the model's continuous concepts' miss rates on this game
+    /// (their uncertainty: the models have no error head) are measured; no pick until then.
+    pub status: SuggestionStatus,
+    /// The pick; none where nothing is left to check (every group forced, no group that would
+    /// move the actions, or the episode over).
+    pub pick: Option<SuggestedGroup>,
+}
+
+/// A suggestion for a step whose frame was sent before it could be made.
+#[derive(Clone, Debug, Serialize, JsonSchema)]
+pub struct SuggestionUpdate {
+    /// Episode number within the session.
+    pub episode: u64,
+    /// The main pane's branch.
+    pub branch: u32,
+    /// The step (of the main pane's live frame) it belongs to.
+    pub step: u32,
+    /// What that frame's `suggestion` is now.
+    pub suggestion: SuggestionView,
+}
+
+/// Whether a suggestion can be made yet.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum SuggestionStatus {
+    /// The pick is the rule's.
+    Ready,
+    /// The model's miss rates on this game are being measured.
+    Calibrating,
+}
+
+/// The group the rule picks.
+#[derive(Clone, Debug, Serialize, JsonSchema)]
+pub struct SuggestedGroup {
+    /// Defender index.
+    pub defender: usize,
+    /// Index into the model's `schema.groups`.
+    pub group: usize,
+    /// Its concept.
+    pub concept: Concept,
+    /// The opponent a per-opponent group is about; none for Strategy and Target.
+    pub opponent: Option<usize>,
+    /// The group's label, such as "Orientation: opponent 2".
+    pub label: String,
+    /// The probability that it is wrong: a discrete group's 1 - its largest probability, a
+    /// continuous group's concept's miss rate on calibration episodes of this game.
+    pub uncertainty: f64,
+    /// The largest total variation distance by which forcing one of its options moves the
+    /// defender's action distribution at this step.
+    pub shift: f64,
+    /// `uncertainty * shift`, what the rule ranks by.
+    pub score: f64,
 }
 
 /// The overrides in force.

@@ -14,13 +14,14 @@
 //! snapshot test bounds the same state), at most [`MAX_BRANCHES`] branches of at most
 //! `max_steps + 1` steps each.
 
+use crate::calibration::{CalibrationJob, GameKey};
 use crate::models::Model;
 use crate::overrides::Overrides;
 use crate::protocol::{
     error, AgentView, ArenaInfo, BatchResult, BranchInfo, BranchTree, ControlAction, DefenderView,
     EpisodeInfo, ErrorCode, Frame, Hello, Limits, ModelInfo, OutcomeView, OverrideMode,
-    OverrideState, Pane, Preview, PreviewOption, Request, ServerMessage, TwinView,
-    PROTOCOL_VERSION,
+    OverrideState, Pane, Preview, PreviewOption, Request, ServerMessage, SuggestedGroup,
+    SuggestionStatus, SuggestionUpdate, SuggestionView, TwinView, PROTOCOL_VERSION,
 };
 use burn::tensor::Device;
 use intervene_blame::Correction;
@@ -1388,7 +1389,84 @@ impl Session {
                 defenders_win: o.defenders_win(),
             }),
             twin,
+            suggestion: (pane == Pane::Main && j > 0).then(|| self.suggestion(track)),
         }
+    }
+
+    /// The suggestion rule's pick on a main-pane track's current step, once the model is
+    /// calibrated on the session's game.
+    fn suggestion(&self, track: &Track) -> SuggestionView {
+        let Some(miss) = self.model().calibrations.get(&self.game_key()) else {
+            return SuggestionView {
+                status: SuggestionStatus::Calibrating,
+                pick: None,
+            };
+        };
+        let schema = self.model().policy.schema();
+        let s = &track.step;
+        let pick = track
+            .agent
+            .last_group_shifts()
+            .filter(|_| track.env.outcome().is_none())
+            .and_then(|shifts| {
+                intervene_policy::suggest::suggest(
+                    schema,
+                    &s.predicted,
+                    &s.forced,
+                    &s.valid,
+                    &shifts,
+                    &miss,
+                )
+            })
+            .map(|p| {
+                let g = &schema.groups[p.group];
+                SuggestedGroup {
+                    defender: p.row,
+                    group: p.group,
+                    concept: g.concept,
+                    opponent: g.opponent,
+                    label: g.label.clone(),
+                    uncertainty: p.uncertainty,
+                    shift: p.shift,
+                    score: p.score(),
+                }
+            });
+        SuggestionView {
+            status: SuggestionStatus::Ready,
+            pick,
+        }
+    }
+
+    /// Which game the session plays, as calibrations are keyed.
+    fn game_key(&self) -> GameKey {
+        GameKey::new(self.severity, self.choice)
+    }
+
+    /// The calibration the live suggestion still needs for the current model and game, claimed
+    /// for this session to run off its lock; none when it is measured, being measured, or the
+    /// model has no concepts.
+    pub fn calibration_job(&self) -> Option<CalibrationJob> {
+        CalibrationJob::claim(self.model(), self.game_key())
+    }
+
+    /// After `model`'s calibration on `key`'s game came in: the live step's suggestion (also put
+    /// in its recorded frame), if the session still plays that model and game.
+    pub fn calibrated(&mut self, model: &str, key: &GameKey) -> Option<ServerMessage> {
+        if self.model().name != model || self.game_key() != *key {
+            return None;
+        }
+        let suggestion = self.suggestion(self.main());
+        let b = &mut self.branches[self.active];
+        let step = b.step();
+        if let Some(f) = b.frames.last_mut().filter(|f| f.step == step) {
+            f.suggestion = Some(suggestion.clone());
+        }
+        Some(ServerMessage::Suggestion(SuggestionUpdate {
+            episode: self.episode,
+            branch: b.id,
+            step,
+            suggestion,
+        }))
     }
 
     /// The recorded frames of the main pane's branch, from step 0 (its parent's before it

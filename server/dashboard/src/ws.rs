@@ -12,6 +12,7 @@
 //! does not take a message within `write_timeout`, so stalled sockets give their slot back.
 //! Close codes: 1001 on shutdown, 1007 on invalid UTF-8, 1009 on a message beyond the hard cap.
 
+use crate::calibration::CalibrationJob;
 use crate::error::ApiError;
 use crate::protocol::{error, parse_client, ErrorCode, Limits, Pane, Request, ServerMessage};
 use crate::rerun_log::RerunLog;
@@ -208,6 +209,8 @@ struct Live {
     cancel_batch: Arc<AtomicBool>,
     /// A blame search is running (one at a time per session).
     blame_running: Arc<AtomicBool>,
+    /// A calibration for the live suggestion is running (one at a time per session).
+    calibrating: Arc<AtomicBool>,
 }
 
 impl Live {
@@ -233,12 +236,13 @@ impl Live {
             max_speed: c.max_speed,
             max_branches: crate::session::MAX_BRANCHES,
         };
-        let (session, state, prefix) = (
+        let (session, state, prefix, running) = (
             self.session.clone(),
             self.state.clone(),
             self.prefix.clone(),
+            self.calibrating.clone(),
         );
-        let Ok(messages) = tokio::task::spawn_blocking(move || {
+        let Ok((messages, calibration)) = tokio::task::spawn_blocking(move || {
             let s = session.lock().expect("session lock");
             let mut out = vec![s.hello(limits)];
             let opening = s.opening();
@@ -246,13 +250,53 @@ impl Live {
                 log_to_rerun(r, &prefix, &s, &opening);
             }
             out.extend(opening);
-            out
+            (out, Self::calibration_for(&running, &s))
         })
         .await
         else {
             return;
         };
         messages.iter().for_each(|m| self.send(m));
+        if let Some(job) = calibration {
+            self.start_calibration(job);
+        }
+    }
+
+    /// Measures a model's miss rates on a game on the blocking pool (for the live suggestion),
+    /// then sends this session the live step's suggestion, if it still plays that model and
+    /// game, and goes on with the calibration its game needs by then, if any: one at a time per
+    /// session. Other sessions of the model pick the rates up at their next frame.
+    fn start_calibration(&self, job: CalibrationJob) {
+        self.calibrating.store(true, Ordering::SeqCst);
+        let (session, device, tx, running) = (
+            self.session.clone(),
+            self.state.device.clone(),
+            self.ctl.clone(),
+            self.calibrating.clone(),
+        );
+        tokio::task::spawn_blocking(move || {
+            let mut next = Some(job);
+            while let Some(job) = next.take() {
+                let (model, key) = (job.of().0.to_string(), job.of().1.clone());
+                job.run(&device);
+                let mut s = session.lock().expect("session lock");
+                if let Some(m) = s.calibrated(&model, &key) {
+                    let _ = tx.try_send(text(&m));
+                }
+                next = s.calibration_job();
+                if next.is_none() {
+                    // Under the lock, where the message handlers read it.
+                    running.store(false, Ordering::SeqCst);
+                }
+            }
+        });
+    }
+
+    /// The calibration the session's game needs, unless one is running (read under the lock).
+    fn calibration_for(running: &AtomicBool, s: &Session) -> Option<CalibrationJob> {
+        (!running.load(Ordering::SeqCst))
+            .then(|| s.calibration_job())
+            .flatten()
     }
 
     /// Handles one text message (and records the playback speed after it).
@@ -284,18 +328,19 @@ impl Live {
             self.send(&error(ErrorCode::Busy, "a blame search is already running"));
             return Flow::Go;
         }
-        let (session, state, prefix) = (
+        let (session, state, prefix, running) = (
             self.session.clone(),
             self.state.clone(),
             self.prefix.clone(),
+            self.calibrating.clone(),
         );
-        let Ok((reply, speed)) = tokio::task::spawn_blocking(move || {
+        let Ok((reply, speed, calibration)) = tokio::task::spawn_blocking(move || {
             let mut s = session.lock().expect("session lock");
             let reply = s.handle(msg);
             if let Some(r) = &state.rerun {
                 log_to_rerun(r, &prefix, &s, &reply.messages);
             }
-            (reply, s.speed)
+            (reply, s.speed, Self::calibration_for(&running, &s))
         })
         .await
         else {
@@ -321,6 +366,9 @@ impl Live {
         }
         if let Some(job) = reply.blame {
             self.start_blame(job);
+        }
+        if let Some(job) = calibration {
+            self.start_calibration(job);
         }
         Flow::Go
     }
@@ -448,6 +496,7 @@ async fn run_session(socket: WebSocket, state: Arc<AppState>, slot: OwnedSemapho
         batch_running: Arc::default(),
         cancel_batch: Arc::default(),
         blame_running: Arc::default(),
+        calibrating: Arc::default(),
     };
     live.open().await;
 

@@ -122,6 +122,19 @@ fn the_server_fixtures_are_what_a_real_session_sends() {
     for (kind, m) in kinds.iter().zip(r.messages) {
         sent.push((kind, m));
     }
+    // The live suggestion: `calibrating` in the frame above, then, once the model's miss rates
+    // on the game are in (the WebSocket task runs this job off the session), the rule's pick.
+    let job = s
+        .calibration_job()
+        .expect("hard-2v2 on this game is not calibrated yet");
+    let (model, key) = (job.of().0.to_string(), job.of().1.clone());
+    job.run(&device);
+    assert!(s.calibration_job().is_none(), "calibrated once");
+    sent.push((
+        "suggestion",
+        s.calibrated(&model, &key)
+            .expect("the live step's suggestion"),
+    ));
     let r = reply(
         &mut s,
         r#"{"type":"override","defender":0,"concept":"range","opponent":1,"value":true}"#,

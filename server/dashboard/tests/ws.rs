@@ -1105,6 +1105,8 @@ async fn stalled_clients_lose_their_slot_and_clients_that_read_keep_theirs() {
     let t0 = std::time::Instant::now();
     while t0.elapsed() < Duration::from_secs(4) {
         match reader.recv(Duration::from_millis(300)).await {
+            // The opening step's suggestion, once the model is calibrated on its game.
+            Ok(m) if m["type"] == "suggestion" => {}
             Ok(m) => panic!("nothing was asked for, got {m}"),
             Err(e) => assert!(
                 e.to_string().contains("no message within"),
@@ -1486,7 +1488,8 @@ async fn twenty_thousand_hostile_messages_each_get_an_error_and_a_good_client_ke
 /// the comparison).
 fn content(f: &Value) -> Value {
     let mut f = f.clone();
-    for k in ["pane", "branch", "live", "playing", "twin"] {
+    // The suggestion is left out: it depends on when the model's calibration came in.
+    for k in ["pane", "branch", "live", "playing", "twin", "suggestion"] {
         f.as_object_mut().unwrap().remove(k);
     }
     f
@@ -1852,5 +1855,95 @@ async fn why_did_it_lose_finds_a_correction_whose_branch_wins_and_refuses_what_i
         e["message"].as_str().unwrap().contains("no concepts"),
         "{e}"
     );
+    s.shutdown().await;
+}
+
+#[tokio::test]
+async fn the_live_suggestion_comes_once_calibrated_and_never_names_a_forced_group() {
+    let s = server().await;
+    let (mut c, hello, _) = open(&s).await;
+    // Calibrating at first, then the live step's suggestion (sent once the model's miss rates
+    // on this game are in).
+    let model = hello["models"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|m| m["variant"] == "hard")
+        .unwrap()["name"]
+        .clone();
+    c.send(&json!({"type": "new_episode", "model": model, "seed": 21, "strategy": "left"}))
+        .await
+        .unwrap();
+    let ep = c.recv_type("episode", T).await.unwrap();
+    // The frame and the suggestion, in either order (frames and other messages travel apart).
+    let (mut first, mut f) = (None, None);
+    while first.is_none() || f.is_none() {
+        let m = c.recv(T).await.unwrap();
+        if m["type"] == "frame" && m["pane"] == "main" {
+            first.get_or_insert(m);
+        } else if m["type"] == "suggestion" && m["episode"] == ep["episode"] {
+            f = Some(m);
+        }
+    }
+    let (first, f) = (first.unwrap(), f.unwrap());
+    assert_eq!(
+        first["suggestion"]["status"], "calibrating",
+        "{}",
+        first["suggestion"]
+    );
+    assert_eq!(
+        (&f["episode"], &f["branch"], &f["step"]),
+        (&ep["episode"], &json!(0), &json!(0)),
+        "the step on screen: {f}"
+    );
+    assert_eq!(f["suggestion"]["status"], "ready");
+    let groups = ep["schema"]["groups"].as_array().unwrap();
+    let pick = &f["suggestion"]["pick"];
+    let (d, gi) = (
+        pick["defender"].as_u64().unwrap() as usize,
+        pick["group"].as_u64().unwrap() as usize,
+    );
+    let g = &groups[gi];
+    assert!(d < 2, "{pick}");
+    assert_eq!(pick["concept"], g["concept"]);
+    assert_eq!(pick["label"], g["label"]);
+    let (u, shift, score) = (
+        pick["uncertainty"].as_f64().unwrap(),
+        pick["shift"].as_f64().unwrap(),
+        pick["score"].as_f64().unwrap(),
+    );
+    assert!(
+        (0.0..=1.0).contains(&u) && (0.0..=1.0).contains(&shift),
+        "{pick}"
+    );
+    assert!(score > 0.0 && (score - u * shift).abs() < 1e-9, "{pick}");
+    // Force the picked group: answered at once (paused) with a pick elsewhere.
+    let value = match g["kind"].as_str().unwrap() {
+        "discrete" => g["choices"][0]["value"].clone(),
+        _ => json!(0.0),
+    };
+    c.send(&json!({"type": "override", "defender": d, "concept": g["concept"], "opponent": g["opponent"], "value": value}))
+        .await
+        .unwrap();
+    c.recv_type("overrides", T).await.unwrap();
+    let forced = main_frame(&mut c).await;
+    assert_eq!(forced["step"], 0);
+    let again = &forced["suggestion"]["pick"];
+    assert_eq!(forced["suggestion"]["status"], "ready");
+    assert!(
+        again.is_null()
+            || (&again["defender"], &again["group"]) != (&pick["defender"], &pick["group"]),
+        "a forced group is not suggested: {again}"
+    );
+    // The twin pane and a model without concepts carry none.
+    c.send(&json!({"type": "fork"})).await.unwrap();
+    step(&mut c).await;
+    let twin = twin_frame(&mut c).await;
+    assert!(twin["suggestion"].is_null(), "{}", twin["suggestion"]);
+    c.send(&json!({"type": "unfork"})).await.unwrap();
+    c.recv_type("unforked", T).await.unwrap();
+    episode_on(&mut c, &hello, "base", 21).await;
+    let base = step(&mut c).await;
+    assert!(base["suggestion"].is_null(), "{}", base["suggestion"]);
     s.shutdown().await;
 }

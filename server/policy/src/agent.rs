@@ -136,12 +136,8 @@ impl Budget {
         predicted: &[f32],
         shifts: Option<&[f64]>,
     ) -> Vec<usize> {
-        let uncertainty = |g: &intervene_sim::ConceptGroup| match g.kind {
-            ConceptKind::Discrete => {
-                let p = &predicted[g.offset..g.offset + g.len];
-                1.0 - p.iter().copied().fold(f32::MIN, f32::max) as f64
-            }
-            ConceptKind::Continuous => self.continuous_miss.get(&g.concept).copied().unwrap_or(1.0),
+        let uncertainty = |g: &intervene_sim::ConceptGroup| {
+            crate::suggest::group_uncertainty(g, predicted, &self.continuous_miss)
         };
         let mut scored: Vec<(f64, usize)> = watched
             .iter()

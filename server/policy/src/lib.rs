@@ -1,6 +1,7 @@
 //! Concept policy models for the tag game (paper Section 4, appendices B-E), in burn.
 //!
 //! - [`agent`]: a policy playing one game's defenders, with overrides;
+//! - [`suggest`]: the suggestion rule (which group to check next) and its calibration;
 //! - [`model`]: the network (FC, FC, LSTM, concept and residual layers, IterNorm, group softmax,
 //!   interventions, policy and value heads) and its variants;
 //! - [`iternorm`]: the whitening layer; [`lstm`]: the recurrent layer with episode resets;
@@ -21,6 +22,7 @@ pub mod iternorm;
 pub mod loss;
 pub mod lstm;
 pub mod model;
+pub mod suggest;
 
 pub use agent::{AgentStep, NodeOverrides, PolicyAgent, Sampling};
 pub use checkpoint::{load_policy, save_policy, CheckpointError};

@@ -6,11 +6,10 @@
 
 use intervene_policy::agent::{play_episodes, Budget, Oracle, Sampling};
 use intervene_policy::loss::ConceptErrors;
+use intervene_policy::suggest::MissRates;
 use intervene_policy::ConceptPolicy;
 use intervene_sim::rng::derive_seed;
-use intervene_sim::{
-    Concept, Env, GameConfig, OracleMode, OracleTolerance, Strategy, StrategyChoice, Teams,
-};
+use intervene_sim::{Concept, Env, GameConfig, OracleMode, Strategy, StrategyChoice, Teams};
 use intervene_stats::Proportion;
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -109,9 +108,7 @@ pub fn evaluate(
     let j = schema.len();
     let mut oracle = Oracle::new(&spec.oracle, spec.oracle_mode);
     oracle.budget = spec.budget.clone();
-    let tolerance = OracleTolerance::default();
-    let mut misses: BTreeMap<Concept, (u64, u64)> = BTreeMap::new();
-    let mut row_mask = vec![0.0f32; j];
+    let mut misses = MissRates::default();
     let intervene = oracle.acts_on(&schema);
     // The first node of every group the oracle watches: forced there means the group was replaced.
     let watched: Vec<usize> = schema
@@ -149,26 +146,7 @@ pub fn evaluate(
                 &step.oracle,
                 &step.valid,
             );
-            for d in 0..nd {
-                let span = d * j..(d + 1) * j;
-                schema.oracle_mask(
-                    OracleMode::Corrective,
-                    &schema.concepts,
-                    tolerance,
-                    &step.predicted[span.clone()],
-                    &step.oracle[span.clone()],
-                    &mut row_mask,
-                );
-                for g in schema
-                    .groups
-                    .iter()
-                    .filter(|g| step.valid[d * j + g.offset] != 0.0)
-                {
-                    let e = misses.entry(g.concept).or_default();
-                    e.0 += (row_mask[g.offset] != 0.0) as u64;
-                    e.1 += 1;
-                }
-            }
+            misses.add(&schema, &step.predicted, &step.oracle, &step.valid);
             if intervene {
                 for d in 0..nd {
                     replaced += watched
@@ -201,10 +179,7 @@ pub fn evaluate(
         mean_length: steps as f64 / spec.episodes.max(1) as f64,
         concept_errors: errors.means(),
         concept_errors_by_strategy: errors_by.into_iter().map(|(s, e)| (s, e.means())).collect(),
-        miss_rates: misses
-            .into_iter()
-            .map(|(c, (m, n))| (c, m as f64 / n.max(1) as f64))
-            .collect(),
+        miss_rates: misses.rates(),
         wins,
     })
 }
