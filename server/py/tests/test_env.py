@@ -1,10 +1,15 @@
-"""The PettingZoo environment: PettingZoo's own API and seed tests, Gymnasium seeding, infos, and
+"""The PettingZoo environment: PettingZoo's own API, seed and render tests, Gymnasium seeding,
+infos (action masks), the global state, copies (pickle, deepcopy, SuperSuit's vector envs), and
 clear Python exceptions for bad input."""
+
+import copy
+import pickle
 
 import numpy as np
 import pytest
 from gymnasium import spaces
-from pettingzoo.test import parallel_api_test, parallel_seed_test
+from pettingzoo.test import parallel_api_test, parallel_seed_test, render_test
+from pettingzoo.utils import parallel_to_aec
 
 import intervene
 
@@ -128,7 +133,8 @@ def test_render_ansi():
         ({"severity": "high"}, TypeError, "severity"),
         ({"strategy": "up"}, ValueError, "strategy"),
         ({"seed": -1}, ValueError, "non-negative"),
-        ({"render_mode": "human"}, ValueError, "render_mode"),
+        ({"render_mode": "opengl"}, ValueError, "render_mode"),
+        ({"seed": 2**64}, ValueError, "below 2\\*\\*64"),
     ],
 )
 def test_bad_construction_raises(kwargs, exc, text):
@@ -185,3 +191,90 @@ def test_native_layer_validates_on_its_own():
         game.step(np.zeros(3, np.float32))
     with pytest.raises(OverflowError):
         game.reset(-5)
+
+
+def test_render_modes_pass_pettingzoo_render_test():
+    render_test(lambda render_mode=None: parallel_to_aec(intervene.parallel_env("2v2", seed=0, render_mode=render_mode)))
+    env = intervene.parallel_env("3v3", render_mode="rgb_array", seed=0)
+    env.reset()
+    img = env.render()
+    assert img.shape == (256, 256, 3) and img.dtype == np.uint8
+    # Three defenders' green and three attackers' red are drawn.
+    assert ((img[..., 1] > 200) & (img[..., 0] < 100)).any() and ((img[..., 0] > 200) & (img[..., 1] < 100)).any()
+
+
+def test_state_and_action_masks():
+    env = intervene.parallel_env("2v3", seed=2)
+    _, infos = env.reset()
+    state = env.state()
+    assert state.shape == env.state_space.shape == (6 * 5 + 1,) and state.dtype == np.float32
+    bodies = state[:-1].reshape(5, 6)
+    assert np.all(bodies[:, 5] == 1.0) and state[-1] == 0.0, "everyone alive at step 0"
+    assert all(np.array_equal(i["action_mask"], np.ones(6)) for i in infos.values())
+    while env.agents:
+        _, _, _, _, infos = env.step({a: 0 for a in env.agents})
+        for info in infos.values():
+            assert np.array_equal(info["action_mask"], np.ones(6) if info["alive"] else [1, 0, 0, 0, 0, 0])
+    assert env.state()[-1] == env.steps / env.max_steps
+
+
+def _play(env, rng, steps):
+    """Random steps (resetting at episode ends); what was observed."""
+    out = []
+    for _ in range(steps):
+        if not env.agents:
+            obs, _ = env.reset()
+            out.append(("reset", np.stack([obs[a] for a in sorted(obs)])))
+            continue
+        obs, rew, *_ = env.step({a: int(rng.integers(6)) for a in env.agents})
+        out.append(("step", np.stack([obs[a] for a in sorted(obs)]), sorted(rew.items())))
+    return out
+
+
+def _same(a, b):
+    assert len(a) == len(b)
+    for x, y in zip(a, b):
+        assert x[0] == y[0] and np.array_equal(x[1], y[1]) and (len(x) == 2 or x[2] == y[2])
+
+
+@pytest.mark.parametrize("clone", [lambda e: pickle.loads(pickle.dumps(e)), copy.deepcopy])
+def test_an_env_copied_mid_episode_plays_on_exactly_like_the_original(clone):
+    env = intervene.parallel_env("3v3", profile="real", seed=5)
+    env.reset()
+    _play(env, np.random.default_rng(0), 7)
+    twin = clone(env)
+    assert twin.steps == env.steps and twin.agents == env.agents
+    assert np.array_equal(twin.state(), env.state())
+    # The same actions from here on, later episodes (drawn from np_random) included.
+    _same(_play(env, np.random.default_rng(1), 250), _play(twin, np.random.default_rng(1), 250))
+    # A fresh env and an ended one copy too.
+    fresh = clone(intervene.parallel_env("2v2", seed=3))
+    assert fresh.agents == [] and fresh.reset()[0]
+
+
+def test_supersuit_concat_vec_envs_steps_copies_of_the_env():
+    import supersuit as ss
+
+    vec = ss.pettingzoo_env_to_vec_env_v1(intervene.parallel_env("2v2", seed=0))
+    envs = ss.concat_vec_envs_v1(vec, 3, num_cpus=0, base_class="gymnasium")
+    obs, _ = envs.reset(seed=1)
+    assert obs.shape == (6, 28), "3 copies x 2 defenders, 7 floats for each of 4 agents"
+    rng = np.random.default_rng(0)
+    ended = 0
+    for _ in range(200):
+        obs, rew, term, trunc, infos = envs.step(rng.integers(0, 6, 6))
+        assert obs.shape == (6, 28) and rew.shape == (6,)
+        ended += int(np.sum(term | trunc))
+    assert ended > 0, "episodes end and the copies reset on their own"
+
+
+def test_one_seed_range_everywhere():
+    top = 2**64 - 1
+    env = intervene.parallel_env("2v2", seed=top)
+    env.reset()
+    intervene.VectorEnv(2, "2v2", seed=top).reset(seed=top)
+    for bad in (2**64, -1):
+        with pytest.raises(ValueError, match="2\\*\\*64|non-negative"):
+            intervene.VectorEnv(2, "2v2", seed=bad)
+        with pytest.raises(ValueError, match="2\\*\\*64|non-negative"):
+            env.reset(seed=bad)

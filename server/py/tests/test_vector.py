@@ -70,3 +70,15 @@ def test_stepping_allocates_nothing_that_stays():
     tracemalloc.stop()
     assert after - before < 4096, f"{after - before} bytes held after 2000 steps"
     assert peak - before < 65536, f"peak {peak - before} bytes above the start (no per-step arrays)"
+
+
+def test_an_unseeded_reset_plays_new_episodes_that_the_constructor_seed_fixes():
+    def first_obs(seed):
+        env = intervene.VectorEnv(3, "2v2", seed=seed)
+        return [env.reset().copy() for _ in range(3)]
+
+    a, b = first_obs(9), first_obs(9)
+    assert all(np.array_equal(x, y) for x, y in zip(a, b)), "fixed by the constructor's seed"
+    assert not np.array_equal(a[0], a[1]) and not np.array_equal(a[1], a[2]), "a new episode each reset"
+    env = intervene.VectorEnv(3, "2v2", seed=9)
+    assert np.array_equal(env.reset(seed=4), intervene.VectorEnv(3, "2v2", seed=4).reset(seed=4))

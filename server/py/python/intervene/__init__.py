@@ -8,7 +8,7 @@
 """
 
 from ._core import ACTION_COUNT, MAX_PER_TEAM, MAX_SEVERITY, OBSERVATION_FRAMES, PROFILES
-from .env import ACTION_NAMES, REWARD_TERMS, TagParallelEnv, parallel_env
+from .env import ACTION_NAMES, REWARD_TERMS, SEED_LIMIT, STATE_COLUMNS, TagParallelEnv, parallel_env
 from .vector import OUTCOMES, VectorEnv, VectorStep
 
 __all__ = [
@@ -20,6 +20,8 @@ __all__ = [
     "OUTCOMES",
     "PROFILES",
     "REWARD_TERMS",
+    "SEED_LIMIT",
+    "STATE_COLUMNS",
     "TagParallelEnv",
     "VectorEnv",
     "VectorStep",

@@ -18,10 +18,29 @@ with their mask (``concept_mask``: 0 where a concept is a tagged agent's constan
 terms, the attackers' strategy, the episode's outcome once it has one, and ``concept_schema``
 (the layout as a dict, one shared object; also ``env.concept_schema``).
 
+``infos[agent]["action_mask"]`` (int8, 6) marks the actions that do anything: all six for a
+defender in play, only ``noop`` for a tagged one (whose actions are ignored). ``state()`` is the
+global state for centralised critics: every agent's world-frame ``x, y, vx, vy, heading, alive``
+(defenders first), then the step as a fraction of the limit (``state_space``).
+
 Seeding follows Gymnasium: ``reset(seed=s)`` re-seeds ``np_random`` and the episode;
 ``reset()`` without a seed draws the next episode's seed from ``np_random``, so a seeded first
 reset fixes every later episode. ``seed=`` at construction is the seed of the first reset when it
-passes none.
+passes none. Seeds are ints in ``0 .. 2**64 - 1`` everywhere in the package.
+
+Copies: an env pickles (and ``copy.deepcopy``-s) mid-episode, as its constructor's arguments, its
+``np_random`` state, the episode's seed and the actions played since the episode began (at most
+``max_steps`` of them); unpickling rebuilds it and replays them, which the simulator's
+determinism makes exact. So SuperSuit's ``concat_vec_envs_v1`` and launchers that ship envs to
+workers work.
+
+Threads: one env is not for two threads at once. The native game is borrowed for each call, and a
+second thread calling into the same env meanwhile gets ``RuntimeError: Already borrowed``, never a
+corrupt state; give each thread its own env (they share nothing).
+
+Rendering: ``render_mode="ansi"`` returns one text line per agent, ``"human"`` prints it and
+returns ``None`` (there is no window), ``"rgb_array"`` returns a 256 x 256 top-down picture
+(fort, defenders green, attackers red, tagged ones dimmed, a tick for each heading).
 """
 
 from __future__ import annotations
@@ -36,11 +55,19 @@ from pettingzoo import ParallelEnv
 
 from . import _core
 
-__all__ = ["TagParallelEnv", "parallel_env", "ACTION_NAMES", "REWARD_TERMS"]
+__all__ = ["TagParallelEnv", "parallel_env", "ACTION_NAMES", "REWARD_TERMS", "SEED_LIMIT", "STATE_COLUMNS"]
 
 ACTION_NAMES: tuple = tuple(_core.ACTION_NAMES)
 REWARD_TERMS = ("orientation", "miss", "tagged", "lose", "tag", "win")
 _SEED_LIMIT = 2**63
+#: Seeds are ints in ``0 .. SEED_LIMIT - 1`` everywhere (the simulator's seeds are 64-bit).
+SEED_LIMIT = 2**64
+#: Columns of ``state()`` per agent.
+STATE_COLUMNS = ("x", "y", "vx", "vy", "heading", "alive")
+_MASK_ALIVE = np.ones(6, np.int8)
+_MASK_TAGGED = np.array([1, 0, 0, 0, 0, 0], np.int8)
+_MASK_ALIVE.flags.writeable = False
+_MASK_TAGGED.flags.writeable = False
 
 
 def _check_seed(seed: Any, what: str) -> Optional[int]:
@@ -49,8 +76,8 @@ def _check_seed(seed: Any, what: str) -> Optional[int]:
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
         raise TypeError(f"{what} must be an int or None, got {type(seed).__name__}")
     seed = int(seed)
-    if seed < 0:
-        raise ValueError(f"{what} must be a non-negative int, got {seed}")
+    if not 0 <= seed < SEED_LIMIT:
+        raise ValueError(f"{what} must be a non-negative int below 2**64, got {seed}")
     return seed
 
 
@@ -63,7 +90,7 @@ def _check_str(value: Any, what: str) -> str:
 class TagParallelEnv(ParallelEnv):
     """The defenders of one tag game, stepped together (see the module doc)."""
 
-    metadata = {"name": "intervene_tag_v0", "render_modes": ["ansi"], "is_parallelizable": True}
+    metadata = {"name": "intervene_tag_v0", "render_modes": ["ansi", "human", "rgb_array"], "is_parallelizable": True}
 
     def __init__(
         self,
@@ -84,7 +111,10 @@ class TagParallelEnv(ParallelEnv):
                 raise TypeError(f"severity must be a number or None, got {type(severity).__name__}")
             severity = float(severity)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode {render_mode!r} is not supported (expected None or 'ansi')")
+            raise ValueError(
+                f"render_mode {render_mode!r} is not supported (expected None or one of {self.metadata['render_modes']})"
+            )
+        self._args = (teams, profile, severity, observation_frame, seed, strategy, render_mode)
         self._default_seed = _check_seed(seed, "seed")
         self._game = _core.Game(teams, profile, severity, observation_frame, strategy)
         self.render_mode = render_mode
@@ -110,6 +140,41 @@ class TagParallelEnv(ParallelEnv):
         self._seeded_once = False
         self._actions = np.zeros(nd, dtype=np.int64)
         self._ended = True
+        # The episode as it can be replayed: its seed and every native step's actions.
+        self._episode_seed: Optional[int] = None
+        self._trace: list = []
+        n_agents = nd + self._game.n_attackers
+        self.state_space = spaces.Box(-np.inf, np.inf, (len(STATE_COLUMNS) * n_agents + 1,), np.float32)
+
+    def __getstate__(self) -> dict:
+        return {
+            "args": self._args,
+            "np_random": self.np_random.bit_generator.state,
+            "np_random_seed": self.np_random_seed,
+            "seeded_once": self._seeded_once,
+            "episode_seed": self._episode_seed,
+            "trace": [a.copy() for a in self._trace],
+            "agents": list(self.agents),
+            "ended": self._ended,
+        }
+
+    def __setstate__(self, state: dict) -> None:
+        self.__init__(*state["args"])
+        self.np_random.bit_generator.state = state["np_random"]
+        self.np_random_seed = state["np_random_seed"]
+        self._seeded_once = state["seeded_once"]
+        if state["episode_seed"] is not None:
+            self._game.reset(state["episode_seed"])
+            self._episode_seed = state["episode_seed"]
+            for a in state["trace"]:
+                self._native_step(np.asarray(a, dtype=np.int64))
+        self.agents = list(state["agents"])
+        self._ended = state["ended"]
+
+    def _native_step(self, actions: np.ndarray):
+        outcome = self._game.step(actions)
+        self._trace.append(actions.copy())
+        return outcome
 
     def observation_space(self, agent: str) -> spaces.Box:
         return self.observation_spaces[self._agent_check(agent)]
@@ -131,6 +196,7 @@ class TagParallelEnv(ParallelEnv):
         self._seeded_once = True
         episode_seed = int(self.np_random.integers(0, _SEED_LIMIT))
         self._game.reset(episode_seed)
+        self._episode_seed, self._trace = episode_seed, []
         self.agents = list(self.possible_agents)
         self._ended = False
         obs, concepts, masks, _rewards, alive = self._game.arrays()
@@ -150,14 +216,14 @@ class TagParallelEnv(ParallelEnv):
         missing = [a for a in self.agents if a not in actions]
         if missing:
             raise ValueError(f"missing actions for {missing}; every agent in env.agents acts each step")
-        outcome = self._game.step(self._actions)
+        outcome = self._native_step(self._actions)
         obs, concepts, masks, rewards, alive = self._game.arrays()
         if outcome is None and not alive.any():
             # Every defender is out: play the rest out (their actions are ignored anyway).
             total = rewards.copy()
             self._actions.fill(0)
             while outcome is None:
-                outcome = self._game.step(self._actions)
+                outcome = self._native_step(self._actions)
                 total += self._game.arrays()[3]
             obs, concepts, masks, rewards, alive = self._game.arrays()
             rewards = total
@@ -198,21 +264,54 @@ class TagParallelEnv(ParallelEnv):
                 "concept_mask": masks[d],
                 "reward_terms": dict(zip(REWARD_TERMS, map(float, terms[d]))),
                 "alive": bool(alive[d]),
+                "action_mask": _MASK_ALIVE if alive[d] else _MASK_TAGGED,
                 "strategy": strategy,
                 "outcome": outcome,
                 "concept_schema": self.concept_schema,
             }
         return infos
 
+    def state(self) -> np.ndarray:
+        """The global state (see the module doc): ``state_space``-shaped float32."""
+        bodies = np.asarray(self._game.bodies(), dtype=np.float32)
+        return np.append(bodies.ravel(), np.float32(self._game.steps / self.max_steps))
+
     def render(self):
         if self.render_mode is None:
             return None
+        if self.render_mode == "rgb_array":
+            return self._picture()
         lines = [f"step {self._game.steps}/{self.max_steps} strategy {self._game.strategy} outcome {self._game.outcome}"]
         nd = self._game.n_defenders
         for i, (x, y, _vx, _vy, h, alive) in enumerate(self._game.bodies()):
             who = f"defender_{i}" if i < nd else f"attacker_{i - nd}"
             lines.append(f"{who:12s} x={x:+.3f} y={y:+.3f} heading={h:+.3f} {'alive' if alive else 'tagged'}")
-        return "\n".join(lines)
+        text = "\n".join(lines)
+        if self.render_mode == "human":
+            print(text, flush=True)
+            return None
+        return text
+
+    def _picture(self, size: int = 256) -> np.ndarray:
+        """A top-down picture of the arena, ``[size, size, 3]`` uint8."""
+        w = self.config["world"]
+        (x0, x1), (y0, y1) = w["x_bounds"], w["y_bounds"]
+        scale = (size - 1) / max(x1 - x0, y1 - y0)
+        img = np.full((size, size, 3), 20, np.uint8)
+        yy, xx = np.mgrid[0:size, 0:size]
+
+        def disk(x, y, r, colour):
+            cx, cy = (x - x0) * scale, (y1 - y) * scale
+            img[(xx - cx) ** 2 + (yy - cy) ** 2 <= (r * scale) ** 2] = colour
+
+        fx, fy = w["fort_center"]
+        disk(fx, fy, w["fort_radius"], (90, 80, 40))
+        nd, r = self._game.n_defenders, w["agent_radius"]
+        for i, (x, y, _vx, _vy, h, alive) in enumerate(self._game.bodies()):
+            colour = (62, 207, 110) if i < nd else (240, 82, 79)
+            disk(x, y, r, colour if alive else tuple(c // 3 for c in colour))
+            disk(x + 1.6 * r * np.cos(h), y + 1.6 * r * np.sin(h), 0.4 * r, (230, 230, 230))
+        return img
 
     def close(self):
         pass

@@ -9,6 +9,9 @@ while it steps.
 After a step, the observation and concepts of an environment whose episode just ended already
 belong to its next episode (``dones[e]`` and ``outcomes[e]`` say it ended; its rewards are the last
 step's). Outcome codes: -1 none, 0 fort_reached, 1 all_tagged, 2 time_limit (``OUTCOMES``).
+
+Threads: as with ``parallel_env``, one VectorEnv is for one thread at a time; a second thread
+calling into it meanwhile gets ``RuntimeError: Already borrowed``, never a corrupt state.
 """
 
 from __future__ import annotations
@@ -59,6 +62,8 @@ class VectorEnv:
         for value, what in ((teams, "teams"), (profile, "profile"), (observation_frame, "observation_frame"), (strategy, "strategy")):
             _check_str(value, what)
         seed = _check_seed(seed, "seed") or 0
+        # Where an unseeded reset() draws its seed from (as Gymnasium's np_random does).
+        self._seeds = np.random.default_rng(seed)
         self._game = _core.VecGame(int(num_envs), teams, profile, severity, observation_frame, strategy, seed)
         self.num_envs = self._game.num_envs
         self.n_defenders = self._game.n_defenders
@@ -84,8 +89,12 @@ class VectorEnv:
         self._game.write(b.obs, b.concepts, b.concept_masks, b.rewards, b.alive, b.dones, b.outcomes)
 
     def reset(self, seed: Optional[int] = None) -> np.ndarray:
-        """Restarts every game (from ``seed``, else 0); returns the observations buffer."""
-        self._game.reset(_check_seed(seed, "seed") or 0)
+        """Restarts every game from ``seed`` (an int in ``0 .. 2**64 - 1``), or, without one, from
+        a seed drawn from a stream the constructor's seed fixes; returns the observations buffer."""
+        seed = _check_seed(seed, "seed")
+        if seed is None:
+            seed = int(self._seeds.integers(0, 2**63))
+        self._game.reset(seed)
         self._write()
         return self._buf.obs
 
