@@ -1,9 +1,10 @@
 //! `intervene._core`: the tag game of `intervene-sim` for Python, through PyO3 and numpy.
 //!
 //! Two classes, both thin: [`Game`] is one [`Env`] (the PettingZoo environment in
-//! `intervene/env.py` wraps it), [`VecGame`] is one [`BatchEnv`] (the vector environment in
-//! `intervene/vector.py` wraps it) and writes every step's results into numpy arrays the caller
-//! owns, so stepping allocates nothing on either side.
+//! `intervene/env.py` wraps it), [`VecGame`] is many, each resetting in the step its episode
+//! ends (the Gymnasium vector environment in `intervene/vector.py` wraps it), and writes every
+//! step's results into numpy arrays the caller owns, so stepping allocates nothing on either
+//! side.
 //!
 //! Every argument is checked here before the simulator sees it (team sizes, profile, frame,
 //! severity, strategy, actions' shape and range, stepping an ended episode), and each call into the
@@ -11,9 +12,9 @@
 //! `RuntimeError` with a clear message and never a panic across the FFI boundary.
 
 use intervene_sim::config::MAX_SEVERITY;
+use intervene_sim::rng::derive_seed;
 use intervene_sim::{
-    Action, BatchEnv, ConceptSchema, Env, GameConfig, ObservationFrame, Outcome, StrategyChoice,
-    Teams,
+    Action, ConceptSchema, Env, GameConfig, ObservationFrame, Outcome, StrategyChoice, Teams,
 };
 use numpy::{
     PyArray1, PyArray2, PyArrayMethods, PyReadonlyArrayDyn, PyReadwriteArray1, PyReadwriteArray2,
@@ -110,18 +111,6 @@ fn read_actions(
         }
         *slot = Action::from_index(a as usize);
     }
-    Ok(())
-}
-
-fn copy_into<T: Copy + numpy::Element>(name: &str, dst: &mut [T], src: &[T]) -> PyResult<()> {
-    if dst.len() != src.len() {
-        return Err(value_error(format!(
-            "output array `{name}` holds {} elements; expected {}",
-            dst.len(),
-            src.len()
-        )));
-    }
-    dst.copy_from_slice(src);
     Ok(())
 }
 
@@ -325,15 +314,45 @@ impl Game {
     }
 }
 
-/// Many games stepped together with automatic reset (`intervene_sim::BatchEnv`); results are
-/// written into caller-owned numpy arrays, defender-major within each environment.
+/// Many games stepped together, each with automatic reset in the same step; results are written
+/// into caller-owned numpy arrays, defender-major within each game. Game `e`'s episodes are
+/// seeded `derive_seed(lane_seed[e], k)` for its k-th episode, so a game's episodes do not depend
+/// on when the others end (as Gymnasium seeds each sub-environment), and a game is rebuilt from
+/// its lane seed, its episode number and the actions of its episode so far (`restore_lane`).
 #[pyclass(module = "intervene._core")]
 struct VecGame {
-    batch: BatchEnv,
-    cfg: GameConfig,
-    teams: Teams,
-    choice: StrategyChoice,
+    envs: Vec<Env>,
+    lane_seeds: Vec<u64>,
+    episodes: Vec<u64>,
+    /// Each game's last step's outcome (set on the step an episode ended).
+    finished: Vec<Option<Outcome>>,
+    /// Each defender's reward in the last step, `[num_envs * nd]`.
+    rewards: Vec<f32>,
     actions: Vec<Action>,
+    nd: usize,
+    obs_len: usize,
+    concept_len: usize,
+}
+
+impl VecGame {
+    fn start(&mut self, e: usize) {
+        let s = derive_seed(self.lane_seeds[e], self.episodes[e]);
+        self.envs[e].reset(s);
+    }
+
+    /// Writes game `e`'s observations into `obs` (its rows of `[num_games * nd, obs_len]`).
+    fn write_obs(&self, e: usize, obs: &mut [f32]) {
+        for d in 0..self.nd {
+            let row = e * self.nd + d;
+            self.envs[e]
+                .write_observation(d, &mut obs[row * self.obs_len..(row + 1) * self.obs_len]);
+        }
+    }
+}
+
+/// Each game's lane seed from one seed: game `e`'s is `derive_seed(seed, e)`.
+fn lane_seeds(n: usize, seed: u64) -> Vec<u64> {
+    (0..n as u64).map(|e| derive_seed(seed, e)).collect()
 }
 
 #[pymethods]
@@ -358,28 +377,49 @@ impl VecGame {
         let teams = parse_teams(teams)?;
         let cfg = build_config(profile, severity, observation_frame)?;
         let choice = parse_strategy(strategy)?;
-        let c = cfg.clone();
-        let batch = guard(|| BatchEnv::new(c, teams, choice, num_envs, seed))?
-            .map_err(|e| value_error(e.to_string()))?;
-        Ok(Self {
+        let proto =
+            guard(|| Env::new(cfg, teams, choice))?.map_err(|e| value_error(e.to_string()))?;
+        let mut game = Self {
+            nd: teams.defenders,
+            obs_len: proto.observation_len(),
+            concept_len: proto.concept_len(),
+            envs: vec![proto; num_envs],
+            lane_seeds: lane_seeds(num_envs, seed),
+            episodes: vec![0; num_envs],
+            finished: vec![None; num_envs],
+            rewards: vec![0.0; num_envs * teams.defenders],
             actions: vec![Action::Noop; num_envs * teams.defenders],
-            batch,
-            cfg,
-            teams,
-            choice,
-        })
+        };
+        guard(|| (0..num_envs).for_each(|e| game.start(e)))?;
+        Ok(game)
     }
 
-    /// Restarts every environment; episode `k` of the batch then uses a seed derived from `seed`.
-    fn reset(&mut self, py: Python<'_>, seed: u64) -> PyResult<()> {
-        let (cfg, teams, choice, n) = (self.cfg.clone(), self.teams, self.choice, self.batch.len());
-        let batch = py.detach(|| guard(|| BatchEnv::new(cfg, teams, choice, n, seed)))?;
-        self.batch = batch.map_err(|e| value_error(e.to_string()))?;
-        Ok(())
+    /// Restarts every game at its first episode: game `e` from `derive_seed(seed, e)`, or, given
+    /// `lane_seeds` (one per game), from those.
+    #[pyo3(signature = (seed, lane_seeds = None))]
+    fn reset(&mut self, py: Python<'_>, seed: u64, lane_seeds: Option<Vec<u64>>) -> PyResult<()> {
+        let n = self.envs.len();
+        let seeds = match lane_seeds {
+            Some(s) if s.len() != n => {
+                return Err(value_error(format!(
+                    "lane_seeds holds {} seeds; expected one per game ({n})",
+                    s.len()
+                )))
+            }
+            Some(s) => s,
+            None => self::lane_seeds(n, seed),
+        };
+        self.lane_seeds = seeds;
+        self.episodes.fill(0);
+        self.finished.fill(None);
+        self.rewards.fill(0.0);
+        py.detach(|| guard(|| (0..n).for_each(|e| self.start(e))))
     }
 
-    /// Steps every environment with `actions` (`[num_envs, n_defenders]` int64, any shape with
-    /// that many elements), then writes the results like [`VecGame::write`].
+    /// Steps every game with `actions` (`[num_envs, n_defenders]` int64, any shape with that many
+    /// elements); a game whose episode ends writes its last observations into `final_obs` (its
+    /// rows; the others are left as they were) and starts its next episode in the same step.
+    /// Then writes the results like [`VecGame::write`].
     #[allow(clippy::too_many_arguments)]
     fn step_into(
         &mut self,
@@ -392,11 +432,39 @@ impl VecGame {
         alive: PyReadwriteArray1<'_, bool>,
         dones: PyReadwriteArray1<'_, bool>,
         outcomes: PyReadwriteArray1<'_, i8>,
+        mut final_obs: PyReadwriteArray2<'_, f32>,
     ) -> PyResult<()> {
         let n = self.actions.len();
         read_actions(&actions, n, &mut self.actions)?;
-        let (batch, acts) = (&mut self.batch, &self.actions);
-        py.detach(|| guard(|| batch.step(acts)))?;
+        let rows = self.envs.len() * self.nd;
+        let fin = slice_mut("final_obs", &mut final_obs)?;
+        if fin.len() != rows * self.obs_len {
+            return Err(value_error(format!(
+                "output array `final_obs` holds {} elements; expected {}",
+                fin.len(),
+                rows * self.obs_len
+            )));
+        }
+        py.detach(|| {
+            guard(|| {
+                let nd = self.nd;
+                for e in 0..self.envs.len() {
+                    let outcome = self.envs[e].step(&self.actions[e * nd..(e + 1) * nd]);
+                    for (r, t) in self.rewards[e * nd..(e + 1) * nd]
+                        .iter_mut()
+                        .zip(self.envs[e].rewards())
+                    {
+                        *r = t.total();
+                    }
+                    self.finished[e] = outcome;
+                    if outcome.is_some() {
+                        self.write_obs(e, fin);
+                        self.episodes[e] += 1;
+                        self.start(e);
+                    }
+                }
+            })
+        })?;
         self.write(
             obs,
             concepts,
@@ -408,10 +476,65 @@ impl VecGame {
         )
     }
 
+    /// Game `e`'s lane seed and the number of its current episode (counting from 0).
+    fn lane(&self, e: usize) -> PyResult<(u64, u64)> {
+        self.check_lane(e)?;
+        Ok((self.lane_seeds[e], self.episodes[e]))
+    }
+
+    /// Puts game `e` at episode `episode` of lane seed `lane_seed`, after `actions`
+    /// (`[steps, n_defenders]` int64: the actions played since that episode began, which are
+    /// replayed). The last step's rewards and outcome read as after those steps.
+    fn restore_lane(
+        &mut self,
+        e: usize,
+        lane_seed: u64,
+        episode: u64,
+        actions: PyReadonlyArrayDyn<'_, i64>,
+    ) -> PyResult<()> {
+        self.check_lane(e)?;
+        let nd = self.nd;
+        if actions.len() % nd != 0 {
+            return Err(value_error(format!(
+                "actions holds {} elements; expected whole steps of {nd} (one per defender)",
+                actions.len()
+            )));
+        }
+        let mut acts = vec![Action::Noop; actions.len()];
+        read_actions(&actions, actions.len(), &mut acts)?;
+        self.lane_seeds[e] = lane_seed;
+        self.episodes[e] = episode;
+        self.finished[e] = None;
+        self.rewards[e * nd..(e + 1) * nd].fill(0.0);
+        guard(|| self.start(e))?;
+        for step in acts.chunks(nd) {
+            if self.envs[e].outcome().is_some() {
+                return Err(value_error(format!(
+                    "game {e}: the episode ended before the last of the {} steps replayed",
+                    acts.len() / nd
+                )));
+            }
+            guard(|| self.envs[e].step(step))?;
+            for (r, t) in self.rewards[e * nd..(e + 1) * nd]
+                .iter_mut()
+                .zip(self.envs[e].rewards())
+            {
+                *r = t.total();
+            }
+        }
+        if self.envs[e].outcome().is_some() {
+            return Err(value_error(format!(
+                "game {e}: the replayed steps end the episode; an ended episode is restarted, so \
+                 restore the next one with no steps"
+            )));
+        }
+        Ok(())
+    }
+
     /// Writes the current observations `[num_envs * nd, obs_len]`, concepts and their masks
-    /// `[num_envs * nd, 5n+3]`, rewards and alive flags `[num_envs * nd]`, and each environment's
-    /// done flag and outcome code `[num_envs]` (-1 none, 0 fort_reached, 1 all_tagged,
-    /// 2 time_limit) into the given arrays.
+    /// `[num_envs * nd, 5n+3]`, the last step's rewards and the alive flags `[num_envs * nd]`,
+    /// and each game's done flag and outcome code `[num_envs]` (-1 none, 0 fort_reached,
+    /// 1 all_tagged, 2 time_limit: the episode that ended in the last step) into the arrays.
     #[allow(clippy::too_many_arguments)]
     fn write(
         &self,
@@ -423,69 +546,99 @@ impl VecGame {
         mut dones: PyReadwriteArray1<'_, bool>,
         mut outcomes: PyReadwriteArray1<'_, i8>,
     ) -> PyResult<()> {
-        let b = &self.batch;
-        copy_into("obs", slice_mut("obs", &mut obs)?, b.obs())?;
-        copy_into(
-            "concepts",
-            slice_mut("concepts", &mut concepts)?,
-            b.concepts(),
-        )?;
-        copy_into(
-            "concept_masks",
-            slice_mut("concept_masks", &mut concept_masks)?,
-            b.concept_masks(),
-        )?;
-        copy_into("rewards", slice_mut("rewards", &mut rewards)?, b.rewards())?;
-        copy_into("alive", slice_mut("alive", &mut alive)?, b.alive())?;
-        copy_into("dones", slice_mut("dones", &mut dones)?, b.dones())?;
-        let out = slice_mut("outcomes", &mut outcomes)?;
-        if out.len() != b.len() {
-            return Err(value_error(format!(
-                "output array `outcomes` holds {} elements; expected {}",
-                out.len(),
-                b.len()
-            )));
+        let (n, nd) = (self.envs.len(), self.nd);
+        let rows = n * nd;
+        let check = |name: &str, got: usize, want: usize| -> PyResult<()> {
+            if got != want {
+                return Err(value_error(format!(
+                    "output array `{name}` holds {got} elements; expected {want}"
+                )));
+            }
+            Ok(())
+        };
+        let o = slice_mut("obs", &mut obs)?;
+        check("obs", o.len(), rows * self.obs_len)?;
+        let c = slice_mut("concepts", &mut concepts)?;
+        check("concepts", c.len(), rows * self.concept_len)?;
+        let m = slice_mut("concept_masks", &mut concept_masks)?;
+        check("concept_masks", m.len(), rows * self.concept_len)?;
+        let r = slice_mut("rewards", &mut rewards)?;
+        check("rewards", r.len(), rows)?;
+        let a = slice_mut("alive", &mut alive)?;
+        check("alive", a.len(), rows)?;
+        let dn = slice_mut("dones", &mut dones)?;
+        check("dones", dn.len(), n)?;
+        let oc = slice_mut("outcomes", &mut outcomes)?;
+        check("outcomes", oc.len(), n)?;
+        let cl = self.concept_len;
+        for e in 0..n {
+            let env = &self.envs[e];
+            self.write_obs(e, o);
+            for d in 0..nd {
+                let row = e * nd + d;
+                env.write_concepts(d, &mut c[row * cl..(row + 1) * cl]);
+                env.write_concept_mask(d, &mut m[row * cl..(row + 1) * cl]);
+                a[row] = env.bodies()[d].alive;
+            }
+            dn[e] = self.finished[e].is_some();
+            oc[e] = outcome_code(self.finished[e]);
         }
-        for (o, f) in out.iter_mut().zip(b.finished()) {
-            *o = outcome_code(*f);
-        }
+        r.copy_from_slice(&self.rewards);
         Ok(())
     }
 
-    /// Number of environments.
+    /// Number of games.
     #[getter]
     fn num_envs(&self) -> usize {
-        self.batch.len()
+        self.envs.len()
     }
 
-    /// Defenders per environment.
+    /// The step limit of an episode.
+    #[getter]
+    fn max_steps(&self) -> u32 {
+        self.envs[0].config().world.max_steps
+    }
+
+    /// Defenders per game.
     #[getter]
     fn n_defenders(&self) -> usize {
-        self.teams.defenders
+        self.nd
     }
 
-    /// Attackers per environment.
+    /// Attackers per game.
     #[getter]
     fn n_attackers(&self) -> usize {
-        self.teams.attackers
+        self.envs[0].teams().attackers
     }
 
     /// Floats per observation.
     #[getter]
     fn obs_len(&self) -> usize {
-        self.batch.obs_len()
+        self.obs_len
     }
 
     /// Nodes in the full concept layout (5n + 3).
     #[getter]
     fn concept_len(&self) -> usize {
-        self.batch.concept_len()
+        self.concept_len
     }
 
     /// The full concept layout (the oracle's), as JSON.
     #[getter]
     fn schema_json(&self) -> String {
-        serde_json::to_string(&ConceptSchema::full(self.teams.attackers)).expect("serialisable")
+        serde_json::to_string(&ConceptSchema::full(self.n_attackers())).expect("serialisable")
+    }
+}
+
+impl VecGame {
+    fn check_lane(&self, e: usize) -> PyResult<()> {
+        if e >= self.envs.len() {
+            return Err(value_error(format!(
+                "game {e} does not exist (0 to {})",
+                self.envs.len() - 1
+            )));
+        }
+        Ok(())
     }
 }
 

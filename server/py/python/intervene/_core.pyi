@@ -69,7 +69,8 @@ class Game:
     def config_json(self) -> str: ...
 
 class VecGame:
-    """``num_envs`` games stepped together with automatic reset, into caller-owned arrays."""
+    """``num_envs`` games stepped together, each resetting in the step its episode ends, into
+    caller-owned arrays; game ``e``'s k-th episode is seeded from its lane seed and k."""
 
     def __init__(
         self,
@@ -81,7 +82,12 @@ class VecGame:
         strategy: str = "sampled",
         seed: int = 0,
     ) -> None: ...
-    def reset(self, seed: int) -> None: ...
+    def reset(self, seed: int, lane_seeds: Optional[List[int]] = None) -> None:
+        """Every game at its first episode: game e from derive_seed(seed, e), or lane_seeds[e]."""
+    def lane(self, e: int) -> Tuple[int, int]:
+        """Game e's lane seed and the number of its current episode."""
+    def restore_lane(self, e: int, lane_seed: int, episode: int, actions: npt.NDArray[np.int64]) -> None:
+        """Game e at that episode, after replaying `actions` ([steps, n_defenders])."""
     def step_into(
         self,
         actions: npt.NDArray[np.int64],
@@ -92,6 +98,7 @@ class VecGame:
         alive: npt.NDArray[np.bool_],
         dones: npt.NDArray[np.bool_],
         outcomes: npt.NDArray[np.int8],
+        final_obs: npt.NDArray[np.float32],
     ) -> None: ...
     def write(
         self,
@@ -109,6 +116,8 @@ class VecGame:
     def n_defenders(self) -> int: ...
     @property
     def n_attackers(self) -> int: ...
+    @property
+    def max_steps(self) -> int: ...
     @property
     def obs_len(self) -> int: ...
     @property
