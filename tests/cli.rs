@@ -1080,6 +1080,124 @@ fn export_writes_safetensors_beside_the_config_and_refuses_a_missing_checkpoint(
     );
 }
 
+/// The `eval --json` report of one checkpoint on `-n 100` `real` episodes from seed 7.
+fn eval_json(checkpoint: &std::path::Path, name: &str) -> serde_json::Value {
+    let json = scratch(name);
+    let o = intervene(&[
+        "eval",
+        "--checkpoint",
+        checkpoint.to_str().unwrap(),
+        "--profile",
+        "real",
+        "-n",
+        "100",
+        "--seed",
+        "7",
+        "--json",
+        json.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap()
+}
+
+#[test]
+fn import_turns_an_export_back_into_the_same_checkpoint_and_refuses_what_does_not_fit() {
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let original = root.join("assets/models/hard-3v3");
+    let (exported, imported, again) = (
+        scratch("import-exp"),
+        scratch("import-ck"),
+        scratch("import-exp2"),
+    );
+    let (p1, p2) = (scratch("import-p1.json"), scratch("import-p2.json"));
+    let run = |args: &[&str]| {
+        let o = intervene(args);
+        assert!(o.status.success(), "{args:?}: {}", stderr(&o));
+        stdout(&o)
+    };
+    let s = |p: &PathBuf| p.to_str().unwrap().to_string();
+    run(&[
+        "export",
+        "--checkpoint",
+        &s(&original),
+        "--out",
+        &s(&exported),
+        "--parity",
+        &s(&p1),
+    ]);
+    let said = run(&["import", "--from", &s(&exported), "--out", &s(&imported)]);
+    assert!(said.contains("imported 25 tensors"), "{said}");
+    run(&[
+        "export",
+        "--checkpoint",
+        &s(&imported),
+        "--out",
+        &s(&again),
+        "--parity",
+        &s(&p2),
+    ]);
+    // The same weights, so the same outputs on the parity inputs, bit for bit...
+    assert_eq!(
+        std::fs::read(exported.join("model.safetensors")).unwrap(),
+        std::fs::read(again.join("model.safetensors")).unwrap()
+    );
+    assert_eq!(std::fs::read(&p1).unwrap(), std::fs::read(&p2).unwrap());
+    // ...and the same games on the same episodes.
+    let (a, b) = (
+        eval_json(&original, "import-e1.json"),
+        eval_json(&imported, "import-e2.json"),
+    );
+    let report = |v: &serde_json::Value| v["results"][0]["plain"].clone();
+    assert_eq!(report(&a)["wins"], report(&b)["wins"]);
+    assert_eq!(report(&a)["win_rate"], report(&b)["win_rate"]);
+    // What does not fit is refused, naming the tensor or the field.
+    let bytes = std::fs::read(exported.join("model.safetensors")).unwrap();
+    let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+    let header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).unwrap();
+    let config = std::fs::read_to_string(exported.join("config.json")).unwrap();
+    let broken = |name: &str, header: &serde_json::Value, data: &[u8], config: &str| {
+        let dir = scratch(name);
+        std::fs::create_dir_all(&dir).unwrap();
+        let head = serde_json::to_vec(header).unwrap();
+        let mut file = (head.len() as u64).to_le_bytes().to_vec();
+        file.extend(head);
+        file.extend(data);
+        std::fs::write(dir.join("model.safetensors"), file).unwrap();
+        std::fs::write(dir.join("config.json"), config).unwrap();
+        let o = intervene(&["import", "--from", &s(&dir), "--out", &s(&dir.join("ck"))]);
+        assert!(!o.status.success(), "{name} was imported");
+        assert!(!dir.join("ck").exists(), "{name}: nothing written");
+        stderr(&o)
+    };
+    let data = &bytes[8 + n..];
+    let mut missing = header.clone();
+    missing.as_object_mut().unwrap().remove("bottleneck.bias");
+    assert!(broken("imp-missing", &missing, data, &config)
+        .contains("tensor `bottleneck.bias` [18] is missing"));
+    let mut extra = header.clone();
+    extra["decoder.weight"] = header["bottleneck.bias"].clone();
+    assert!(broken("imp-extra", &extra, data, &config)
+        .contains("tensor `decoder.weight` is not part of the model"));
+    let mut shape = header.clone();
+    shape["fc1.bias"]["shape"] = serde_json::json!([2, 128]);
+    assert!(broken("imp-shape", &shape, data, &config).contains("tensor `fc1.bias`: offsets"));
+    let mut half = header.clone();
+    half["fc1.bias"]["dtype"] = serde_json::json!("F16");
+    assert!(broken("imp-dtype", &half, data, &config).contains("tensor `fc1.bias` is F16"));
+    assert!(
+        broken("imp-short", &header, &data[..100], &config).contains("within 100 bytes of data")
+    );
+    let bad_config = config.replace("\"format\": 1", "\"format\": 2");
+    assert!(broken("imp-format", &header, data, &bad_config)
+        .contains("format 2 is not the supported 1"));
+    let bad_model = config.replace("\"hidden\": 128", "\"hidden\": 0");
+    assert!(
+        broken("imp-model", &header, data, &bad_model).contains("model:"),
+        "{}",
+        broken("imp-model2", &header, data, &bad_model)
+    );
+}
+
 #[test]
 fn every_correction_blame_reports_replays_to_a_win_and_the_uncorrected_replay_loses() {
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..");

@@ -40,6 +40,8 @@ enum Command {
     Replay(blame::ReplayArgs),
     /// Export a checkpoint's weights as safetensors with its config beside them (for PyTorch and others).
     Export(export::ExportArgs),
+    /// Turn an export folder (safetensors + config, from `export` or the PyTorch port) back into a checkpoint.
+    Import(export::ImportArgs),
     /// Train a concept policy model with recurrent MAPPO and the concept loss (checkpoints, resume, curves).
     Train(TrainArgs),
     /// Evaluate checkpoints: win rate, intervened win rate, concept errors, Fisher's exact test for two.
@@ -461,6 +463,7 @@ fn main() -> Result<()> {
             })
         }
         Command::Export(a) => export::run(a),
+        Command::Import(a) => export::import(a),
         Command::Blame(a) => blame::blame(a),
         Command::Replay(a) => blame::replay(a),
         Command::Config(a) => {

@@ -22,14 +22,20 @@
 //! With a parity path (the CLI's hidden `--parity FILE`) it also writes fixed inputs and burn's outputs on them as JSON
 //! (inference with and without an intervention, the LSTM state, and one training-mode forward
 //! with IterNorm's updated running statistics), for the Python parity test.
+//!
+//! [`import`] is the way back (`intervene import`): such a folder, written by `export` or by any
+//! other framework in the same layout (the PyTorch port's `save_export`), becomes a checkpoint
+//! that `serve`, `eval` and the rest load. Every tensor the model has must be in the file with its
+//! shape, and every tensor in the file must be one the model has; anything else is refused,
+//! naming the tensor or the field.
 
-use crate::{load_policy, ConceptPolicy, Intervention, LstmState};
-use anyhow::{Context, Result};
-use burn::module::{Module, ModuleVisitor, Param};
+use crate::{load_policy, save_policy, ConceptPolicy, Intervention, LstmState, ModelConfig};
+use anyhow::{bail, Context, Result};
+use burn::module::{Module, ModuleMapper, ModuleVisitor, Param};
 use burn::tensor::{Tensor, TensorData};
 use intervene_sim::rng::Rng;
 use serde_json::{json, Value};
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 
 /// Exports the checkpoint at `checkpoint` into `out` (`model.safetensors`, `config.json`), and
@@ -155,6 +161,185 @@ fn write_safetensors(tensors: &[Named], path: &Path) -> Result<()> {
         }
     }
     std::fs::write(path, bytes).with_context(|| format!("writing {}", path.display()))
+}
+
+/// The largest `model.safetensors` header read (the shipped models' are about 2 KB).
+const MAX_HEADER_BYTES: u64 = 1 << 20;
+
+/// `config.json` of an export folder.
+#[derive(serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ExportConfig {
+    format: u32,
+    model: ModelConfig,
+    schema: Value,
+}
+
+/// Reads the export folder `from` (`model.safetensors`, `config.json`) into a checkpoint at `out`
+/// (`model.json`, `weights.bpk`); returns what it wrote, in words.
+pub fn import(from: &Path, out: &Path) -> Result<String> {
+    let config_path = from.join("config.json");
+    let text = std::fs::read_to_string(&config_path)
+        .with_context(|| format!("reading {}", config_path.display()))?;
+    let config: ExportConfig = serde_json::from_str(&text)
+        .with_context(|| format!("invalid export config {}", config_path.display()))?;
+    if config.format != 1 {
+        bail!(
+            "{}: format {} is not the supported 1",
+            config_path.display(),
+            config.format
+        );
+    }
+    config
+        .model
+        .validate()
+        .map_err(|e| anyhow::anyhow!("{}: model: {e}", config_path.display()))?;
+    let weights = from.join("model.safetensors");
+    let mut tensors = read_safetensors(&weights)?;
+    let device = crate::device::cpu();
+    let mut loader = Loader {
+        path: Vec::new(),
+        tensors: &mut tensors,
+        device: device.clone(),
+        loaded: 0,
+        problems: Vec::new(),
+    };
+    let net = config.model.init(&device).map(&mut loader);
+    let loaded = loader.loaded;
+    let mut problems = loader.problems;
+    problems.extend(
+        tensors
+            .keys()
+            .map(|name| format!("tensor `{name}` is not part of the model")),
+    );
+    if !problems.is_empty() {
+        bail!(
+            "{} does not fit {}: {}",
+            weights.display(),
+            config_path.display(),
+            problems.join("; ")
+        );
+    }
+    let policy = ConceptPolicy::new(config.model, net);
+    let schema = serde_json::to_value(policy.schema())?;
+    if schema != config.schema {
+        bail!(
+            "{}: schema is not the concept layout of its model (the one `export` writes for it)",
+            config_path.display()
+        );
+    }
+    save_policy(out, &policy).with_context(|| format!("writing {}", out.display()))?;
+    Ok(format!(
+        "imported {loaded} tensors from {} into the checkpoint {}",
+        weights.display(),
+        out.display()
+    ))
+}
+
+/// Sets every float tensor of a module from the file's tensors of the same path, noting what does
+/// not fit.
+struct Loader<'a> {
+    path: Vec<String>,
+    tensors: &'a mut BTreeMap<String, (Vec<usize>, Vec<f32>)>,
+    device: burn::tensor::Device,
+    loaded: usize,
+    problems: Vec<String>,
+}
+
+impl ModuleMapper for Loader<'_> {
+    fn enter_module(&mut self, name: &str, _container_type: &str) {
+        self.path.push(name.to_string());
+    }
+
+    fn exit_module(&mut self, _name: &str, _container_type: &str) {
+        self.path.pop();
+    }
+
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        let name = self.path.join(".");
+        let want = param.val().dims().to_vec();
+        match self.tensors.remove(&name) {
+            None => self
+                .problems
+                .push(format!("tensor `{name}` {want:?} is missing")),
+            Some((shape, _)) if shape != want => self.problems.push(format!(
+                "tensor `{name}` has shape {shape:?}; the model's is {want:?}"
+            )),
+            Some((shape, data)) => {
+                self.loaded += 1;
+                let t = Tensor::<D>::from_data(TensorData::new(data, shape), &self.device);
+                return param.map(|_| t);
+            }
+        }
+        param
+    }
+}
+
+/// Reads a safetensors file of float32 tensors (the format `write_safetensors` writes, from any
+/// writer): every tensor by name with its shape and values. Refuses, naming what is wrong, a
+/// header that is too large or not JSON, another dtype, offsets outside the data or overlapping
+/// a shape's size, and a non-finite value.
+fn read_safetensors(path: &Path) -> Result<BTreeMap<String, (Vec<usize>, Vec<f32>)>> {
+    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    let bad =
+        |why: String| anyhow::anyhow!("{} is not a valid safetensors file: {why}", path.display());
+    if bytes.len() < 8 {
+        return Err(bad(format!(
+            "{} bytes, shorter than its header length",
+            bytes.len()
+        )));
+    }
+    let n = u64::from_le_bytes(bytes[..8].try_into().expect("8 bytes"));
+    if n > MAX_HEADER_BYTES || 8 + n > bytes.len() as u64 {
+        return Err(bad(format!(
+            "header length {n} for a file of {} bytes",
+            bytes.len()
+        )));
+    }
+    let header: serde_json::Map<String, Value> = serde_json::from_slice(&bytes[8..8 + n as usize])
+        .map_err(|e| bad(format!("header: {e}")))?;
+    let data = &bytes[8 + n as usize..];
+    #[derive(serde::Deserialize)]
+    struct Entry {
+        dtype: String,
+        shape: Vec<usize>,
+        data_offsets: [usize; 2],
+    }
+    let mut out = BTreeMap::new();
+    for (name, v) in header {
+        if name == "__metadata__" {
+            continue;
+        }
+        let e: Entry =
+            serde_json::from_value(v).map_err(|e| bad(format!("tensor `{name}`: {e}")))?;
+        if e.dtype != "F32" {
+            return Err(bad(format!(
+                "tensor `{name}` is {}; only F32 is read",
+                e.dtype
+            )));
+        }
+        let [a, b] = e.data_offsets;
+        let count = e
+            .shape
+            .iter()
+            .try_fold(1usize, |acc, &d| acc.checked_mul(d));
+        if a > b || b > data.len() || count.and_then(|c| c.checked_mul(4)) != Some(b - a) {
+            return Err(bad(format!(
+                "tensor `{name}`: offsets [{a}, {b}] do not hold shape {:?} within {} bytes of data",
+                e.shape,
+                data.len()
+            )));
+        }
+        let values: Vec<f32> = data[a..b]
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes")))
+            .collect();
+        if let Some(i) = values.iter().position(|x| !x.is_finite()) {
+            return Err(bad(format!("tensor `{name}`: value {i} is {}", values[i])));
+        }
+        out.insert(name, (e.shape, values));
+    }
+    Ok(out)
 }
 
 /// Fixed inputs (from a seeded generator) and burn's outputs on them.

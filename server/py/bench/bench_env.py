@@ -68,7 +68,7 @@ def bench_vector(teams, num_envs, seconds):
     k = [0]
 
     def step():
-        env.step(acts[k[0] % 64])
+        env.step_arrays(acts[k[0] % 64])
         k[0] += 1
         return num_envs
 

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 torch = pytest.importorskip("torch")
-from intervene.torch_model import load_export  # noqa: E402
+from intervene.torch_model import load_export, save_export  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[3]
 MODELS = ROOT / "assets" / "models"
@@ -121,3 +121,45 @@ def test_export_header_is_plain_safetensors(tmp_path):
 def test_load_export_explains_a_missing_folder(tmp_path):
     with pytest.raises(FileNotFoundError, match="intervene export"):
         load_export(tmp_path / "nowhere")
+
+
+def test_a_model_changed_in_pytorch_comes_back_through_import_and_burn_runs_it(tmp_path):
+    """PyTorch -> ``save_export`` -> ``intervene import`` -> a checkpoint whose burn outputs are the
+    changed PyTorch model's (so what a PyTorch trainer learns is what the dashboard serves)."""
+    if not CHECKPOINTS:
+        pytest.skip("no shipped checkpoints")
+    folder, _ = export("hard-2v2", tmp_path)
+    model = load_export(folder)
+    # A few steps of gradient descent on some loss: the weights move away from the shipped ones.
+    model.train()
+    opt = torch.optim.SGD(model.parameters(), lr=0.05)
+    g = torch.Generator().manual_seed(0)
+    obs = torch.rand(4, 6, model.fc1.in_features, generator=g) * 2 - 1
+    starts = torch.zeros(4, 6)
+    starts[:, 0] = 1
+    for _ in range(3):
+        opt.zero_grad()
+        out = model(obs, starts)
+        (out["logits"][:, 5].mean() - out["value"].mean()).backward()
+        opt.step()
+    model.eval()
+    tuned = save_export(model, tmp_path / "tuned")
+    checkpoint = tmp_path / "tuned-ck"
+    done = subprocess.run([str(BIN), "import", "--from", str(tuned), "--out", str(checkpoint)], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert (checkpoint / "model.json").exists() and (checkpoint / "weights.bpk").exists()
+    # burn's outputs on the parity inputs are the tuned model's, not the shipped one's.
+    again = tmp_path / "again"
+    subprocess.run([str(BIN), "export", "--checkpoint", str(checkpoint), "--out", str(again), "--parity", str(again / "p.json")], check=True, capture_output=True)
+    doc = json.loads((again / "p.json").read_text())
+    obs, starts, state, iv = inputs(doc, model)
+    with torch.no_grad():
+        worst = max(max(diffs(model(obs, starts, state), doc["inference"]).values()), max(diffs(model(obs, starts, state, iv), doc["intervened"]).values()))
+        shipped = load_export(folder)
+        moved = max(diffs(shipped(obs, starts, state), doc["inference"]).values())
+    assert worst <= TOLERANCE, worst
+    assert moved > 100 * TOLERANCE, f"the tuned model should differ from the shipped one ({moved})"
+    # A broken folder is refused with the tensor named.
+    (tuned / "model.safetensors").write_bytes((tuned / "model.safetensors").read_bytes()[:-40])
+    bad = subprocess.run([str(BIN), "import", "--from", str(tuned), "--out", str(tmp_path / "x")], capture_output=True, text=True)
+    assert bad.returncode != 0 and "not a valid safetensors file" in bad.stderr, bad.stderr

@@ -15,6 +15,7 @@ Usage::
     model = load_export("out/hard-2v2")           # config.json + model.safetensors
     out = model(obs, starts)                      # obs [B, T, obs_len], starts [B, T]
     out["logits"], out["value"], out["concepts"], out["state"]
+    save_export(model, "out/tuned")               # the way back: `intervene import --from out/tuned --out CK`
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from typing import Optional, Tuple, Union
 import torch
 from torch import nn
 
-__all__ = ["ConceptPolicy", "IterNorm", "FusedLstm", "load_export"]
+__all__ = ["ConceptPolicy", "IterNorm", "FusedLstm", "load_export", "save_export"]
 
 
 class IterNorm(nn.Module):
@@ -220,3 +221,25 @@ def load_export(folder: Union[str, Path], dtype: torch.dtype = torch.float32) ->
     if missing or unexpected:
         raise ValueError(f"{weights_path} does not fit the model in {config_path}: missing {missing}, unexpected {unexpected}")
     return model.to(dtype).eval()
+
+
+def save_export(model: ConceptPolicy, folder: Union[str, Path]) -> Path:
+    """Writes ``model`` as an ``intervene export`` folder (``config.json`` + ``model.safetensors``,
+    float32, burn's names and ``[in, out]`` weights), the inverse of ``load_export``:
+    ``intervene import --from FOLDER --out CHECKPOINT`` makes it a checkpoint that ``serve``,
+    ``eval`` and the rest load. Returns the folder."""
+    from safetensors.torch import save_file
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    tensors = {}
+    for name, t in model.state_dict().items():
+        t = t.detach().to(torch.float32).cpu()
+        # torch's Linear weights are [out, in]; burn's are [in, out].
+        if name.endswith(".weight") and t.dim() == 2:
+            t = t.T
+        tensors[name] = t.contiguous()
+    save_file(tensors, str(folder / "model.safetensors"), metadata={"format": "intervene-export/1"})
+    config = {"format": 1, "model": model.model_config, "schema": model.schema}
+    (folder / "config.json").write_text(json.dumps(config, indent=2))
+    return folder
