@@ -177,6 +177,39 @@ impl Game {
         Ok(outcome.map(Outcome::name))
     }
 
+    /// Plays the episode out with no-ops (every defender is tagged, so nothing they do
+    /// matters); returns the outcome's name and each defender's rewards summed over those steps,
+    /// `[nd]`. An episode already over is refused like `step`.
+    fn play_out<'py>(
+        &mut self,
+        py: Python<'py>,
+    ) -> PyResult<(&'static str, Bound<'py, PyArray1<f32>>)> {
+        if let Some(o) = self.env.outcome() {
+            return Err(PyRuntimeError::new_err(format!(
+                "play_out() called after the episode ended ({}); call reset() first",
+                o.name()
+            )));
+        }
+        let nd = self.actions.len();
+        let noop = vec![Action::Noop; nd];
+        let env = &mut self.env;
+        let (outcome, total) = py.detach(|| {
+            guard(|| {
+                let mut total = vec![0.0f32; nd];
+                loop {
+                    let outcome = env.step(&noop);
+                    for (t, r) in total.iter_mut().zip(env.rewards()) {
+                        *t += r.total();
+                    }
+                    if let Some(o) = outcome {
+                        return (o, total);
+                    }
+                }
+            })
+        })?;
+        Ok((outcome.name(), PyArray1::from_vec(py, total)))
+    }
+
     /// `(observations [nd, obs_len], concepts [nd, 5n+3], concept_masks [nd, 5n+3],
     /// rewards [nd], alive [nd])` of the current state, as new float32 / bool arrays.
     #[allow(clippy::type_complexity)]

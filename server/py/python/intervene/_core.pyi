@@ -30,6 +30,8 @@ class Game:
         """Starts a new episode; everything random in it follows from ``seed`` (0 .. 2**64 - 1)."""
     def step(self, actions: npt.NDArray[np.int64]) -> Optional[str]:
         """One action per defender; the outcome's name once the episode has ended, else None."""
+    def play_out(self) -> Tuple[str, npt.NDArray[np.float32]]:
+        """Plays the episode out with no-ops; the outcome and each defender's summed rewards."""
     def arrays(
         self,
     ) -> Tuple[

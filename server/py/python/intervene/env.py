@@ -140,7 +140,8 @@ class TagParallelEnv(ParallelEnv):
         self._seeded_once = False
         self._actions = np.zeros(nd, dtype=np.int64)
         self._ended = True
-        # The episode as it can be replayed: its seed and every native step's actions.
+        # The episode as it can be replayed: its seed and every native step's actions (None: the
+        # play-out once every defender is tagged).
         self._episode_seed: Optional[int] = None
         self._trace: list = []
         n_agents = nd + self._game.n_attackers
@@ -153,7 +154,7 @@ class TagParallelEnv(ParallelEnv):
             "np_random_seed": self.np_random_seed,
             "seeded_once": self._seeded_once,
             "episode_seed": self._episode_seed,
-            "trace": [a.copy() for a in self._trace],
+            "trace": [None if a is None else a.copy() for a in self._trace],
             "agents": list(self.agents),
             "ended": self._ended,
         }
@@ -167,7 +168,11 @@ class TagParallelEnv(ParallelEnv):
             self._game.reset(state["episode_seed"])
             self._episode_seed = state["episode_seed"]
             for a in state["trace"]:
-                self._native_step(np.asarray(a, dtype=np.int64))
+                if a is None:
+                    self._game.play_out()
+                    self._trace.append(None)
+                else:
+                    self._native_step(np.asarray(a, dtype=np.int64))
         self.agents = list(state["agents"])
         self._ended = state["ended"]
 
@@ -208,33 +213,38 @@ class TagParallelEnv(ParallelEnv):
             raise RuntimeError("step() called after the episode ended; call reset() first")
         if not isinstance(actions, dict):
             raise TypeError(f"actions must be a dict of agent name to action, got {type(actions).__name__}")
-        self._actions.fill(0)
+        index, values = self._index, [0] * len(self.possible_agents)
         for agent, action in actions.items():
-            if agent not in self._index:
+            d = index.get(agent)
+            if d is None:
                 raise ValueError(f"action for unknown agent {agent!r}; the agents are {self.possible_agents}")
-            self._actions[self._index[agent]] = self._action_value(agent, action)
-        missing = [a for a in self.agents if a not in actions]
-        if missing:
+            # Plain ints in range pass at once; anything else is checked (and converted) in full.
+            values[d] = action if type(action) is int and 0 <= action < _core.ACTION_COUNT else self._action_value(agent, action)
+        # Every defender stays in `agents` until the game ends, and unknown names were refused.
+        if len(actions) != len(self.agents):
+            missing = [a for a in self.agents if a not in actions]
             raise ValueError(f"missing actions for {missing}; every agent in env.agents acts each step")
+        self._actions[:] = values
         outcome = self._native_step(self._actions)
         obs, concepts, masks, rewards, alive = self._game.arrays()
         if outcome is None and not alive.any():
-            # Every defender is out: play the rest out (their actions are ignored anyway).
-            total = rewards.copy()
-            self._actions.fill(0)
-            while outcome is None:
-                outcome = self._native_step(self._actions)
-                total += self._game.arrays()[3]
-            obs, concepts, masks, rewards, alive = self._game.arrays()
-            rewards = total
+            # Every defender is out: play the rest out (their actions are ignored anyway), in one
+            # native call; the trace marks it with None.
+            outcome, rest = self._game.play_out()
+            self._trace.append(None)
+            rewards = rewards + rest
+            obs, concepts, masks, _, alive = self._game.arrays()
+        # `agents` is every possible agent, in order, until the end.
         live = self.agents
-        obs_d = {a: obs[self._index[a]] for a in live}
-        rew_d = {a: float(rewards[self._index[a]]) for a in live}
         truncated = outcome == "time_limit"
-        term_d = {a: outcome is not None and not truncated for a in live}
-        trunc_d = {a: truncated for a in live}
+        terminated = outcome is not None and not truncated
+        obs_d = dict(zip(live, obs))
+        rew_d = dict(zip(live, rewards.tolist()))
+        term_d = dict.fromkeys(live, terminated)
+        trunc_d = dict.fromkeys(live, truncated)
         infos = self._infos(concepts, masks, self._game.reward_terms(), alive, outcome, live)
-        self.agents = [a for a in live if not (term_d[a] or trunc_d[a])]
+        if outcome is not None:
+            self.agents = []
         self._ended = outcome is not None
         return obs_d, rew_d, term_d, trunc_d, infos
 
@@ -255,19 +265,18 @@ class TagParallelEnv(ParallelEnv):
         return action
 
     def _infos(self, concepts, masks, terms, alive, outcome, agents) -> dict:
-        strategy = self._game.strategy
+        strategy, schema = self._game.strategy, self.concept_schema
         infos = {}
-        for a in agents:
-            d = self._index[a]
+        for a, c, m, t, up in zip(agents, concepts, masks, terms.tolist(), alive.tolist()):
             infos[a] = {
-                "concepts": concepts[d],
-                "concept_mask": masks[d],
-                "reward_terms": dict(zip(REWARD_TERMS, map(float, terms[d]))),
-                "alive": bool(alive[d]),
-                "action_mask": _MASK_ALIVE if alive[d] else _MASK_TAGGED,
+                "concepts": c,
+                "concept_mask": m,
+                "reward_terms": dict(zip(REWARD_TERMS, t)),
+                "alive": up,
+                "action_mask": _MASK_ALIVE if up else _MASK_TAGGED,
                 "strategy": strategy,
                 "outcome": outcome,
-                "concept_schema": self.concept_schema,
+                "concept_schema": schema,
             }
         return infos
 
