@@ -77,7 +77,9 @@ async function main() {
     const label = await page.evaluate(() => document.getElementById('label-main').textContent);
     const markers = await page.evaluate(() => document.querySelectorAll('[data-testid=blame-marker]').length);
     if (markers) throw new Error('the episode\'s markers are shown on the branch\'s timeline');
-    if (!label.includes('correct ')) throw new Error(`the main pane's label is ${label}`);
+    if (!label.includes('correct defender ')) throw new Error(`the main pane's label is ${label}`);
+    const fork = await page.evaluate(() => document.getElementById('fork').textContent);
+    if (fork !== 'Close twin') throw new Error(`comparing a blame branch, the fork button reads ${fork}`);
     await playToEnd();
     const r = await page.evaluate(() => ({
       main: document.getElementById('arena-main').dataset.outcome,

@@ -451,6 +451,7 @@ const SERVER_CHECKS = {
         fail('branches: every branch needs an id, a parent (or null), a start, a step and an intervention');
       }
       if (!absent(b.outcome) && !(isObject(b.outcome) && OUTCOMES.includes(b.outcome.outcome))) fail('branches: bad outcome');
+      if (!absent(b.fork) && !isBool(b.fork)) fail('branches: a branch\'s fork flag must be a boolean');
     }
   },
   batch_progress(m) {

@@ -1,4 +1,5 @@
-// Forking: the Fork / Unfork button, and the line under the panes (#twin-info) that tells, while
+// Forking: the Fork / Unfork button (Close twin while a branch that is not a fork's twin is
+// compared), and the line under the panes (#twin-info) that tells, while
 // forked, the step of the fork, the first step at which the twins differ, and each defender's
 // action total-variation distance between them.
 //
@@ -21,11 +22,21 @@ export class TwinPanel {
     this.button = $('fork');
     this.info = $('twin-info');
     this.button.addEventListener('click', () => this.toggleFork());
-    store.on('forked', ({ on }) => {
-      this.button.textContent = on ? 'Unfork' : 'Fork';
-      this.button.classList.toggle('active', on);
-      this.info.classList.toggle('hidden', !on);
-    });
+    store.on('forked', () => this.label());
+    store.on('branches', () => this.label());
+  }
+
+  /** Fork; while a fork's twin is shown, Unfork; while another branch is compared, Close twin. */
+  label() {
+    const s = this.store.state;
+    const on = s.forked;
+    const t = s.branches;
+    const twin = on && t ? t.branches.find((b) => b.id === t.compare) : null;
+    const fork = !twin || twin.fork !== false;
+    this.button.textContent = !on ? 'Fork' : fork ? 'Unfork' : 'Close twin';
+    this.button.title = !on ? 'Fork into twins from this step (f)' : fork ? 'Drop the twin (f)' : 'Stop comparing: the branch stays in the list (f)';
+    this.button.classList.toggle('active', on);
+    this.info.classList.toggle('hidden', !on);
   }
 
   toggleFork() {

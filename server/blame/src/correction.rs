@@ -48,6 +48,24 @@ impl Correction {
         (self.from_step..=self.to_step).contains(&step)
     }
 
+    /// In words, counting defenders and opponents from 1 as the dashboard's chips do (steps
+    /// from 0, as the timeline does): `defender 1: orientation of opponent 2, steps 0-15`.
+    pub fn describe(&self) -> String {
+        let opp = self
+            .opponent
+            .map_or(String::new(), |j| format!(" of opponent {}", j + 1));
+        let steps = if self.from_step == self.to_step {
+            format!("step {}", self.from_step)
+        } else {
+            format!("steps {}-{}", self.from_step, self.to_step)
+        };
+        format!(
+            "defender {}: {}{opp}, {steps}",
+            self.defender + 1,
+            self.concept
+        )
+    }
+
     /// Steps it covers.
     pub fn window(&self) -> u32 {
         self.to_step - self.from_step + 1
@@ -178,6 +196,17 @@ impl FromStr for Correction {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_correction_reads_in_words_counting_from_1() {
+        let c: Correction = "0:orientation.1:0-15".parse().unwrap();
+        assert_eq!(
+            c.describe(),
+            "defender 1: orientation of opponent 2, steps 0-15"
+        );
+        let t: Correction = "1:target:4-4".parse().unwrap();
+        assert_eq!(t.describe(), "defender 2: target, step 4");
+    }
 
     #[test]
     fn corrections_parse_print_and_check() {

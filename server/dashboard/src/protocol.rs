@@ -541,6 +541,9 @@ pub struct BranchInfo {
     pub step: u32,
     /// How it ended, once it has.
     pub outcome: Option<OutcomeView>,
+    /// Started by `fork` as the plain twin: `unfork` deletes it (another compared branch only
+    /// stops being compared).
+    pub fork: bool,
 }
 
 /// Kinds of errors.

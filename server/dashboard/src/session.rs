@@ -986,6 +986,7 @@ impl Session {
                         outcome: o.name().into(),
                         defenders_win: o.defenders_win(),
                     }),
+                    fork: b.fork_twin,
                 })
                 .collect(),
         })
@@ -1043,10 +1044,10 @@ impl Session {
         self.branches[self.active].overrides = self.overrides.held();
         let mut b = Branch::new(id, Some(parent), track, self.overrides.held());
         if !corrections.is_empty() {
-            let words: Vec<String> = corrections.iter().map(ToString::to_string).collect();
+            let words: Vec<String> = corrections.iter().map(Correction::describe).collect();
             b.intervention = match b.intervention.as_str() {
-                "none" => format!("correct {}", words.join(" ")),
-                other => format!("correct {}; {other}", words.join(" ")),
+                "none" => format!("correct {}", words.join(" + ")),
+                other => format!("correct {}; {other}", words.join(" + ")),
             };
         }
         self.branches.push(b);
