@@ -1150,6 +1150,28 @@ fn import_turns_an_export_back_into_the_same_checkpoint_and_refuses_what_does_no
     let report = |v: &serde_json::Value| v["results"][0]["plain"].clone();
     assert_eq!(report(&a)["wins"], report(&b)["wins"]);
     assert_eq!(report(&a)["win_rate"], report(&b)["win_rate"]);
+    // A writer that prints the layout's f32 bounds shorter (Python's json) is read alike.
+    let short = scratch("import-short");
+    std::fs::create_dir_all(&short).unwrap();
+    std::fs::copy(
+        exported.join("model.safetensors"),
+        short.join("model.safetensors"),
+    )
+    .unwrap();
+    let config = std::fs::read_to_string(exported.join("config.json")).unwrap();
+    assert!(config.contains("3.1415927410125732"));
+    std::fs::write(
+        short.join("config.json"),
+        config.replace("3.1415927410125732", "3.1415927"),
+    )
+    .unwrap();
+    run(&[
+        "import",
+        "--from",
+        &s(&short),
+        "--out",
+        &s(&short.join("ck")),
+    ]);
     // What does not fit is refused, naming the tensor or the field.
     let bytes = std::fs::read(exported.join("model.safetensors")).unwrap();
     let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;

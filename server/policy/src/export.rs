@@ -222,7 +222,7 @@ pub fn import(from: &Path, out: &Path) -> Result<String> {
     }
     let policy = ConceptPolicy::new(config.model, net);
     let schema = serde_json::to_value(policy.schema())?;
-    if schema != config.schema {
+    if !same_layout(&schema, &config.schema) {
         bail!(
             "{}: schema is not the concept layout of its model (the one `export` writes for it)",
             config_path.display()
@@ -234,6 +234,26 @@ pub fn import(from: &Path, out: &Path) -> Result<String> {
         weights.display(),
         out.display()
     ))
+}
+
+/// Whether two JSON layouts are the same, numbers compared as the f32s they stand for (a writer
+/// may print `3.1415927` where `export` prints `3.1415927410125732`).
+fn same_layout(a: &Value, b: &Value) -> bool {
+    match (a, b) {
+        (Value::Number(x), Value::Number(y)) => match (x.as_f64(), y.as_f64()) {
+            (Some(x), Some(y)) => x as f32 == y as f32,
+            _ => x == y,
+        },
+        (Value::Array(x), Value::Array(y)) => {
+            x.len() == y.len() && x.iter().zip(y).all(|(x, y)| same_layout(x, y))
+        }
+        (Value::Object(x), Value::Object(y)) => {
+            x.len() == y.len()
+                && x.iter()
+                    .all(|(k, v)| y.get(k).is_some_and(|w| same_layout(v, w)))
+        }
+        _ => a == b,
+    }
 }
 
 /// Sets every float tensor of a module from the file's tensors of the same path, noting what does

@@ -13,6 +13,7 @@
 
 use intervene_sim::config::MAX_SEVERITY;
 use intervene_sim::rng::derive_seed;
+use intervene_sim::Named;
 use intervene_sim::{
     Action, ConceptSchema, Env, GameConfig, ObservationFrame, Outcome, StrategyChoice, Teams,
 };
@@ -675,11 +676,34 @@ impl VecGame {
     }
 }
 
+/// The concept layout (`ConceptSchema::new`) of a model with `concepts` against `n_opponents`,
+/// as JSON: what a model's `config.json` holds as its `schema` (the Python trainer builds its
+/// models from it, so that `intervene import` finds the layout it expects).
+#[pyfunction]
+fn concept_schema_json(n_opponents: usize, concepts: Vec<String>) -> PyResult<String> {
+    if n_opponents == 0 || n_opponents > Teams::MAX_PER_TEAM {
+        return Err(value_error(format!(
+            "n_opponents is {n_opponents}; it must be in 1..={}",
+            Teams::MAX_PER_TEAM
+        )));
+    }
+    let concepts = concepts
+        .iter()
+        .map(|c| intervene_sim::Concept::parse_name(c).map_err(value_error))
+        .collect::<PyResult<Vec<_>>>()?;
+    // Through a JSON value, as `intervene export` writes it (its f32 bounds as f64s), so that
+    // `intervene import` finds the same layout.
+    let value =
+        serde_json::to_value(ConceptSchema::new(n_opponents, &concepts)).expect("serialisable");
+    Ok(value.to_string())
+}
+
 /// The native half of the `intervene` package.
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Game>()?;
     m.add_class::<VecGame>()?;
+    m.add_function(wrap_pyfunction!(concept_schema_json, m)?)?;
     m.add("ACTION_COUNT", ACTION_COUNT)?;
     m.add(
         "ACTION_NAMES",

@@ -27,6 +27,8 @@ def test_the_stubs_name_every_class_method_and_constant_of_the_native_module():
             stubbed[node.name] = {n.name for n in node.body if isinstance(n, ast.FunctionDef)}
         elif isinstance(node, ast.AnnAssign):
             stubbed[node.target.id] = None
+        elif isinstance(node, ast.FunctionDef):
+            stubbed[node.name] = None
     public = {n for n in dir(_core) if not n.startswith("_")}
     assert public == set(stubbed), public ^ set(stubbed)
     for name, members in stubbed.items():

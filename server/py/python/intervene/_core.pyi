@@ -15,6 +15,9 @@ OBSERVATION_FRAMES: List[str]
 MAX_SEVERITY: float
 MAX_PER_TEAM: int
 
+def concept_schema_json(n_opponents: int, concepts: List[str]) -> str:
+    """The concept layout of a model with `concepts` against `n_opponents`, as JSON."""
+
 class Game:
     """One tag game: scripted attackers, the defenders stepped with one action each."""
 

@@ -150,6 +150,10 @@ class VectorEnv(GymVectorEnv):
         self._write()
         return self._out(self._buf.obs), self._infos(None)
 
+    def arrays(self) -> VectorStep:
+        """The current state in the env's own buffers (what ``step_arrays`` returns)."""
+        return self._buf
+
     def step_arrays(self, actions) -> VectorStep:
         """Steps with ``actions``, ``[num_games, n_defenders]`` (or flat) integers in 0..6; the
         env's own buffers (see the module doc)."""
