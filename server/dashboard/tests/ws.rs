@@ -47,15 +47,20 @@ async fn open(s: &RunningServer) -> (Client, Value, Value) {
     (c, hello, episode)
 }
 
-/// A new episode on the first model named like `prefix` (hard, soft, base), with a fixed seed.
-async fn episode_on(c: &mut Client, hello: &Value, variant: &str, seed: u64) -> Value {
-    let model = hello["models"]
+/// The name of the first model of `variant` (hard, soft, base) in `hello`.
+fn model_of(hello: &Value, variant: &str) -> Value {
+    hello["models"]
         .as_array()
         .unwrap()
         .iter()
         .find(|m| m["variant"] == variant)
         .unwrap()["name"]
-        .clone();
+        .clone()
+}
+
+/// A new episode on the first model of `variant` (hard, soft, base), with a fixed seed.
+async fn episode_on(c: &mut Client, hello: &Value, variant: &str, seed: u64) -> Value {
+    let model = model_of(hello, variant);
     c.send(&json!({"type": "new_episode", "model": model, "seed": seed, "strategy": "left"}))
         .await
         .unwrap();
@@ -311,13 +316,7 @@ fn mispredicted(frame: &Value, d: usize, g: &Value) -> Option<bool> {
 async fn the_corrective_oracle_forces_only_mispredicted_groups_and_overwrite_forces_all() {
     let s = server().await;
     let (mut c, hello, _) = open(&s).await;
-    let model = hello["models"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|m| m["variant"] == "hard")
-        .unwrap()["name"]
-        .clone();
+    let model = model_of(&hello, "hard");
     // On `real` the hard model mispredicts often enough to see both kinds of group.
     c.send(&json!({"type": "new_episode", "model": model, "severity": 1.0, "seed": 9, "strategy": "left"}))
         .await
@@ -1864,13 +1863,7 @@ async fn the_live_suggestion_comes_once_calibrated_and_never_names_a_forced_grou
     let (mut c, hello, _) = open(&s).await;
     // Calibrating at first, then the live step's suggestion (sent once the model's miss rates
     // on this game are in).
-    let model = hello["models"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|m| m["variant"] == "hard")
-        .unwrap()["name"]
-        .clone();
+    let model = model_of(&hello, "hard");
     c.send(&json!({"type": "new_episode", "model": model, "seed": 21, "strategy": "left"}))
         .await
         .unwrap();
