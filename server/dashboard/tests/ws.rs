@@ -1192,7 +1192,11 @@ async fn a_corrupt_model_folder_is_skipped_and_the_server_starts_with_the_rest()
         .iter()
         .any(|m| m.name == "good-hard-2v2" && m.trained));
     // Over a real socket: the server starts and offers the good model, not the bad ones.
-    let s = server_with(|c| c.models_dir = dir.clone()).await;
+    let s = server_with(|c| {
+        c.models_dir = dir.clone();
+        c.max_speed = 1000.0;
+    })
+    .await;
     let (_c, hello, _) = open(&s).await;
     let names: Vec<&str> = hello["models"]
         .as_array()
@@ -1939,4 +1943,66 @@ async fn the_live_suggestion_comes_once_calibrated_and_never_names_a_forced_grou
     let base = step(&mut c).await;
     assert!(base["suggestion"].is_null(), "{}", base["suggestion"]);
     s.shutdown().await;
+}
+
+#[tokio::test]
+async fn a_model_trained_in_pytorch_is_served_after_import_and_takes_interventions() {
+    // The best checkpoint of a `python -m intervene.train_mappo` run (hard 2v2, seed 1, 6M
+    // samples; docs/results/python-trainer), as the trainer wrote it: an export folder.
+    let root = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let export = root.join("tests/fixtures/models/torch-hard-2v2-export");
+    let dir = std::env::temp_dir().join(format!("intervene-ws-torch-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let said = intervene_policy::export::import(&export, &dir.join("torch-hard-2v2")).unwrap();
+    assert!(said.contains("imported 25 tensors"), "{said}");
+    let s = server_with(|c| {
+        c.models_dir = dir.clone();
+        c.max_speed = 1000.0;
+    })
+    .await;
+    let (mut c, hello, _) = open(&s).await;
+    let m = hello["models"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|m| m["name"] == "torch-hard-2v2")
+        .unwrap_or_else(|| panic!("served: {}", hello["models"]))
+        .clone();
+    assert_eq!(
+        (m["variant"].as_str(), m["trained"].as_bool()),
+        (Some("hard"), Some(true))
+    );
+    c.send(
+        &json!({"type": "new_episode", "model": "torch-hard-2v2", "seed": 4, "strategy": "left"}),
+    )
+    .await
+    .unwrap();
+    let ep = c.recv_type("episode", T).await.unwrap();
+    main_frame(&mut c).await;
+    // Force defender 1's Range of opponent 1 in range: the step on screen is taken again with it.
+    c.send(&json!({"type": "override", "defender": 0, "concept": "range", "opponent": 0, "value": true}))
+        .await
+        .unwrap();
+    c.recv_type("overrides", T).await.unwrap();
+    let f = main_frame(&mut c).await;
+    let g = group(&ep, "range", Some(0));
+    assert_eq!(
+        nodes(&f, 0, "applied", g),
+        vec![0.0, 1.0],
+        "applied: in range"
+    );
+    assert!(f["defenders"][0]["overridden"][g["offset"].as_u64().unwrap() as usize] == true);
+    assert!(
+        !f["defenders"][0]["probs_plain"].is_null(),
+        "a forced step shows the plain distribution too"
+    );
+    // And it plays: the episode goes on to its end under the override.
+    let last = last_frame(&mut c, 1000).await;
+    assert!(
+        last["outcome"]["outcome"].is_string(),
+        "{}",
+        last["outcome"]
+    );
+    s.shutdown().await;
+    let _ = std::fs::remove_dir_all(&dir);
 }
