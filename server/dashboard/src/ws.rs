@@ -86,7 +86,9 @@ impl Bucket {
     }
 }
 
-/// Sends a session's episode starts, main-pane live frames and override changes to Rerun.
+/// Sends a session's episode starts, main-pane live frames and override changes to Rerun; the
+/// frames of a branch other than the episode itself go under `<prefix>/branch_<id>`, so that
+/// branches played over the same steps do not overwrite each other.
 fn log_to_rerun(r: &RerunLog, prefix: &str, session: &Session, messages: &[ServerMessage]) {
     let actions: Vec<String> = intervene_sim::Action::ALL
         .iter()
@@ -95,9 +97,10 @@ fn log_to_rerun(r: &RerunLog, prefix: &str, session: &Session, messages: &[Serve
     for m in messages {
         match m {
             ServerMessage::Episode(info) => r.episode(prefix, info, &actions),
-            ServerMessage::Frame(f) if f.pane == Pane::Main && f.live => {
-                r.frame(prefix, f, session.schema())
-            }
+            ServerMessage::Frame(f) if f.pane == Pane::Main && f.live => match f.branch {
+                0 => r.frame(prefix, f, session.schema()),
+                b => r.frame(&format!("{prefix}/branch_{b}"), f, session.schema()),
+            },
             ServerMessage::Overrides(o) => r.overrides(prefix, o),
             _ => {}
         }

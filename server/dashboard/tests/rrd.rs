@@ -81,6 +81,17 @@ async fn rerun_save_writes_a_valid_recording_with_the_expected_entities() {
         .await
         .unwrap();
     }
+    // A branch from step 2, stepped twice: its frames go under their own entity path.
+    c.send(&json!({"type": "branch", "step": 2})).await.unwrap();
+    c.recv_type("branches", T).await.unwrap();
+    for _ in 0..2 {
+        c.send(&json!({"type": "control", "action": "step"}))
+            .await
+            .unwrap();
+        c.recv_until(T, |m| m["type"] == "frame" && m["branch"] == 1)
+            .await
+            .unwrap();
+    }
     // The per-episode export, fetched while the session is open.
     let id = hello["session"].as_str().unwrap().to_string();
     let export = dir.join("export.rrd");
@@ -100,6 +111,8 @@ async fn rerun_save_writes_a_valid_recording_with_the_expected_entities() {
         "concepts/defender_1/position_opponent_1",
         "actions/defender_1",
         "events",
+        "branch_1/arena/defenders",
+        "branch_1/concepts/defender_1/strategy",
     ] {
         assert!(
             listing.contains(entity),
