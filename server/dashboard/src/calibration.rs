@@ -133,7 +133,9 @@ impl CalibrationJob {
             let env = Env::new(self.key.game(), self.model.teams, self.key.strategy)
                 .map_err(|e| e.to_string())?;
             let policy = &self.model.policy;
-            Ok::<_, String>(intervene_policy::suggest::calibrate(policy, &env, &seeds, device).0)
+            Ok::<_, String>(intervene_policy::suggest::calibrate(
+                policy, &env, &seeds, device,
+            ))
         }));
         match played {
             Ok(Ok(rates)) => self.model.calibrations.put(self.key, Arc::new(rates)),

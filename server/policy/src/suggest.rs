@@ -14,8 +14,8 @@
 use crate::agent::{play_episodes, Sampling};
 use crate::model::ConceptPolicy;
 use burn::tensor::Device;
+use intervene_sim::OracleTolerance;
 use intervene_sim::{Concept, ConceptGroup, ConceptKind, ConceptSchema, Env, OracleMode};
-use intervene_sim::{OracleTolerance, Outcome};
 use std::collections::BTreeMap;
 
 /// Episodes played at once by [`calibrate`], through one batched forward pass.
@@ -78,16 +78,16 @@ impl MissRates {
 }
 
 /// The plain model's miss rates on `env`'s game over the episodes `seeds` (sampled actions, no
-/// intervention), with their outcomes.
+/// intervention).
 pub fn calibrate(
     policy: &ConceptPolicy,
     env: &Env,
     seeds: &[u64],
     device: &Device,
-) -> (BTreeMap<Concept, f64>, Vec<Outcome>) {
+) -> BTreeMap<Concept, f64> {
     let schema = policy.schema().clone();
     let mut misses = MissRates::default();
-    let outcomes = play_episodes(
+    play_episodes(
         policy,
         env,
         CALIBRATION_LANES,
@@ -98,7 +98,7 @@ pub fn calibrate(
         device,
         |_, _, step| misses.add(&schema, &step.predicted, &step.oracle, &step.valid),
     );
-    (misses.rates(), outcomes)
+    misses.rates()
 }
 
 /// How likely one row's group is to be wrong: a discrete group's 1 - its largest predicted

@@ -122,7 +122,9 @@ class VectorEnv(GymVectorEnv):
         self._history = np.zeros((self.max_steps + 1, self.num_games, self.n_defenders), np.int8)
         self._steps = np.zeros(self.num_games, np.int64)
         self._games = np.arange(self.num_games)
+        # The infos' `_key` masks: every row, shared by every step, so read-only.
         self._all = np.ones(rows, bool)
+        self._all.flags.writeable = False
         self._write()
 
     def _write(self):
