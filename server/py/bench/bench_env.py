@@ -82,6 +82,51 @@ def bench_vector(teams, num_envs, seconds):
     return timed(step, seconds)
 
 
+def bench_calls(teams, seconds, rounds=15):
+    """Microseconds per ``parallel_env.step`` call against the core doing the same work: the
+    native game's ``step`` and ``arrays`` each call, plus ``play_out`` and ``arrays`` in the calls
+    where every defender is tagged, as the env does (a call can play an episode out). Medians of
+    ``rounds`` interleaved rounds, so that both see the same machine load."""
+    env = intervene.parallel_env(teams, seed=0)
+    env.reset()
+    names = env.possible_agents
+    rows = np.random.default_rng(0).integers(0, 6, (1024, len(names)))
+    acts = [{a: int(x) for a, x in zip(names, row)} for row in rows]
+    game = intervene._core.Game(teams)
+    game.reset(0)
+    k = [0, 0]
+
+    def env_call():
+        if not env.agents:
+            env.reset()
+        env.step(acts[k[0] % 1024])
+        k[0] += 1
+
+    def core_call():
+        if game.outcome is not None:
+            game.reset(k[1])
+        outcome = game.step(rows[k[1] % 1024])
+        arrays = game.arrays()
+        k[1] += 1
+        if outcome is None and not arrays[4].any():
+            game.play_out()
+            game.arrays()
+
+    def per_call(f):
+        n, start = 0, time.perf_counter()
+        while time.perf_counter() - start < seconds / rounds / 2:
+            for _ in range(100):
+                f()
+            n += 100
+        return 1e6 * (time.perf_counter() - start) / n
+
+    env_us, core_us = [], []
+    for _ in range(rounds):
+        env_us.append(per_call(env_call))
+        core_us.append(per_call(core_call))
+    return float(np.median(env_us)), float(np.median(core_us))
+
+
 def bench_port(n, seconds):
     env = FortAttackPort(n, n, seed=0)
     env.reset()
@@ -162,7 +207,7 @@ def main():
                     help="interpreter with gym 0.14 and numpy, for --original (default: this one)")
     a = ap.parse_args()
     orig = bench_original(a.original, a.original_python, a.seconds) if a.original else None
-    res = {}
+    res, calls = {}, {}
     for n in (2, 5):
         t = f"{n}v{n}"
         if orig and orig[0] == t:
@@ -171,8 +216,9 @@ def main():
         res[f"parallel_env {t}"] = bench_parallel(t, a.seconds)
         res[f"_core.Game {t}"] = bench_native(t, a.seconds)
         res[f"VectorEnv(256) {t}"] = bench_vector(t, 256, a.seconds)
+        calls[t] = bench_calls(t, a.seconds)
     if a.json:
-        print(json.dumps(res))
+        print(json.dumps(res | {f"us per call {t}": {"parallel_env": e, "core": c} for t, (e, c) in calls.items()}))
         return
     head = f"{'environment':24s} {'env steps/s':>12s} {'x port':>8s}"
     print(head + (f" {'x original':>10s}" if orig else ""))
@@ -182,6 +228,10 @@ def main():
         if f"original {t}" in res:
             line += f" {v / res[f'original {t}']:10.1f}"
         print(line)
+    print()
+    print(f"{'per call':24s} {'parallel_env':>12s} {'core':>8s} {'ratio':>6s}   (microseconds; core: the same work)")
+    for t, (e, c) in calls.items():
+        print(f"{t:24s} {e:12.2f} {c:8.2f} {e / c:6.2f}")
 
 
 if __name__ == "__main__":

@@ -22,7 +22,9 @@ use numpy::{
     PyUntypedArrayMethods,
 };
 use pyo3::exceptions::{PyRuntimeError, PyValueError};
+use pyo3::intern;
 use pyo3::prelude::*;
+use pyo3::types::{PyDict, PyInt, PyString, PyTuple};
 use std::panic::{catch_unwind, AssertUnwindSafe};
 
 /// Number of actions (`Discrete(ACTION_COUNT)`).
@@ -115,6 +117,22 @@ fn read_actions(
     Ok(())
 }
 
+/// Plays `env`'s episode out with no-ops: its outcome and each defender's rewards summed.
+fn play_out(env: &mut Env) -> (Outcome, Vec<f32>) {
+    let nd = env.teams().defenders;
+    let noop = vec![Action::Noop; nd];
+    let mut total = vec![0.0f32; nd];
+    loop {
+        let outcome = env.step(&noop);
+        for (t, r) in total.iter_mut().zip(env.rewards()) {
+            *t += r.total();
+        }
+        if let Some(o) = outcome {
+            return (o, total);
+        }
+    }
+}
+
 fn slice_mut<'a, T: numpy::Element, D: numpy::ndarray::Dimension>(
     name: &str,
     a: &'a mut numpy::PyReadwriteArray<'_, T, D>,
@@ -128,6 +146,9 @@ fn slice_mut<'a, T: numpy::Element, D: numpy::ndarray::Dimension>(
 struct Game {
     env: Env,
     actions: Vec<Action>,
+    /// The episode as it can be replayed: every step's actions since the last reset, `None` for
+    /// a play-out (`trace`).
+    trace: Vec<Option<Vec<u8>>>,
 }
 
 #[pymethods]
@@ -149,13 +170,26 @@ impl Game {
         Ok(Self {
             actions: vec![Action::Noop; teams.defenders],
             env,
+            trace: Vec::new(),
         })
     }
 
     /// Starts a new episode; everything random in it follows from `seed`.
     fn reset(&mut self, py: Python<'_>, seed: u64) -> PyResult<()> {
+        self.trace.clear();
         let env = &mut self.env;
         py.detach(|| guard(|| env.reset(seed)))
+    }
+
+    /// The episode's steps since the last reset, as `step` and `play_out` took them: a list of
+    /// each step's actions (ints), `None` for a play-out. Replaying them after `reset(seed)` with
+    /// the episode's seed rebuilds the state exactly (the simulator is deterministic).
+    fn trace(&self) -> Vec<Option<Vec<u32>>> {
+        // u32, not u8: PyO3 hands a Vec<u8> back as bytes.
+        self.trace
+            .iter()
+            .map(|s| s.as_ref().map(|a| a.iter().map(|&x| x as u32).collect()))
+            .collect()
     }
 
     /// Steps with one action per defender (an int64 array); returns the outcome's name once the
@@ -175,6 +209,8 @@ impl Game {
         read_actions(&actions, n, &mut self.actions)?;
         let (env, acts) = (&mut self.env, &self.actions);
         let outcome = py.detach(|| guard(|| env.step(acts)))?;
+        self.trace
+            .push(Some(self.actions.iter().map(|a| a.index() as u8).collect()));
         Ok(outcome.map(Outcome::name))
     }
 
@@ -191,24 +227,143 @@ impl Game {
                 o.name()
             )));
         }
-        let nd = self.actions.len();
-        let noop = vec![Action::Noop; nd];
         let env = &mut self.env;
-        let (outcome, total) = py.detach(|| {
-            guard(|| {
-                let mut total = vec![0.0f32; nd];
-                loop {
-                    let outcome = env.step(&noop);
-                    for (t, r) in total.iter_mut().zip(env.rewards()) {
-                        *t += r.total();
-                    }
-                    if let Some(o) = outcome {
-                        return (o, total);
-                    }
-                }
-            })
-        })?;
+        let (outcome, total) = py.detach(|| guard(|| play_out(env)))?;
+        self.trace.push(None);
         Ok((outcome.name(), PyArray1::from_vec(py, total)))
+    }
+
+    /// `TagParallelEnv.step` (`intervene/env.py`) in one call, for the usual input: `actions` a
+    /// dict with exactly the agents of `names` (a tuple, in defender order) as keys and Python
+    /// ints in `0..6` as values. Returns `None`, having changed nothing, for anything else: the
+    /// caller then checks the input in Python and raises its clear error. Otherwise it steps (and,
+    /// once every defender is tagged, plays the episode out, as the env does) and returns
+    /// `(observations, rewards, terminations, truncations, infos, outcome)`, the five dicts the
+    /// env returns and the outcome's name or `None`. `ctx` is `(concept_schema, action mask of a
+    /// defender in play, of a tagged one, the reward terms' names)`, shared by every info.
+    fn step_dicts<'py>(
+        &mut self,
+        py: Python<'py>,
+        actions: &Bound<'py, PyDict>,
+        names: &Bound<'py, PyTuple>,
+        ctx: &Bound<'py, PyTuple>,
+    ) -> PyResult<Option<Bound<'py, PyTuple>>> {
+        let nd = self.actions.len();
+        if self.env.outcome().is_some() || actions.len() != nd || names.len() != nd {
+            return Ok(None);
+        }
+        for (d, name) in names.iter().enumerate() {
+            let Some(value) = actions.get_item(&name)? else {
+                return Ok(None);
+            };
+            // Exactly int (not bool, not numpy): the checked path converts the rest.
+            if !value.is_exact_instance_of::<PyInt>() {
+                return Ok(None);
+            }
+            match value.extract::<i64>() {
+                Ok(a) if (0..ACTION_COUNT as i64).contains(&a) => {
+                    self.actions[d] = Action::from_index(a as usize)
+                }
+                _ => return Ok(None),
+            }
+        }
+        let (schema, mask_alive, mask_tagged, term_names) = (
+            ctx.get_item(0)?,
+            ctx.get_item(1)?,
+            ctx.get_item(2)?,
+            ctx.get_item(3)?,
+        );
+        let (env, acts) = (&mut self.env, &self.actions);
+        let (outcome, rewards, played_out) = guard(|| {
+            let mut outcome = env.step(acts);
+            let mut rewards: Vec<f32> = env.rewards().iter().map(|r| r.total()).collect();
+            let everyone_out = !env.bodies()[..acts.len()].iter().any(|b| b.alive);
+            let played_out = outcome.is_none() && everyone_out;
+            if played_out {
+                let (o, rest) = play_out(env);
+                outcome = Some(o);
+                for (r, x) in rewards.iter_mut().zip(rest) {
+                    *r += x;
+                }
+            }
+            (outcome, rewards, played_out)
+        })?;
+        self.trace
+            .push(Some(self.actions.iter().map(|a| a.index() as u8).collect()));
+        if played_out {
+            self.trace.push(None);
+        }
+        let env = &self.env;
+        let (ol, cl) = (env.observation_len(), env.concept_len());
+        // One array per kind, each agent's row a view of it (cheaper than an array per row).
+        let mut obs = vec![0.0f32; nd * ol];
+        let mut concepts = vec![0.0f32; nd * cl];
+        let mut masks = vec![0.0f32; nd * cl];
+        for d in 0..nd {
+            env.write_observation(d, &mut obs[d * ol..(d + 1) * ol]);
+            env.write_concepts(d, &mut concepts[d * cl..(d + 1) * cl]);
+            env.write_concept_mask(d, &mut masks[d * cl..(d + 1) * cl]);
+        }
+        let obs = PyArray1::from_vec(py, obs).reshape([nd, ol])?;
+        let concepts = PyArray1::from_vec(py, concepts).reshape([nd, cl])?;
+        let masks = PyArray1::from_vec(py, masks).reshape([nd, cl])?;
+        let outcome_name = outcome.map(Outcome::name);
+        let truncated = outcome == Some(Outcome::TimeLimit);
+        let terminated = outcome.is_some() && !truncated;
+        let strategy: &'static str = env.strategy().into();
+        let strategy = PyString::intern(py, strategy);
+        let outcome_obj = match outcome_name {
+            Some(o) => PyString::intern(py, o).into_any(),
+            None => py.None().into_bound(py),
+        };
+        let (obs_d, rew_d, term_d, trunc_d, info_d) = (
+            PyDict::new(py),
+            PyDict::new(py),
+            PyDict::new(py),
+            PyDict::new(py),
+            PyDict::new(py),
+        );
+        let terms = env.rewards();
+        for (d, name) in names.iter().enumerate() {
+            obs_d.set_item(&name, obs.get_item(d)?)?;
+            rew_d.set_item(&name, rewards[d])?;
+            term_d.set_item(&name, terminated)?;
+            trunc_d.set_item(&name, truncated)?;
+            let info = PyDict::new(py);
+            info.set_item(intern!(py, "concepts"), concepts.get_item(d)?)?;
+            info.set_item(intern!(py, "concept_mask"), masks.get_item(d)?)?;
+            let t = &terms[d];
+            let term_d_ = PyDict::new(py);
+            for (k, v) in
+                term_names
+                    .try_iter()?
+                    .zip([t.orientation, t.miss, t.tagged, t.lose, t.tag, t.win])
+            {
+                term_d_.set_item(k?, v)?;
+            }
+            info.set_item(intern!(py, "reward_terms"), term_d_)?;
+            let alive = env.bodies()[d].alive;
+            info.set_item(intern!(py, "alive"), alive)?;
+            info.set_item(
+                intern!(py, "action_mask"),
+                if alive { &mask_alive } else { &mask_tagged },
+            )?;
+            info.set_item(intern!(py, "strategy"), &strategy)?;
+            info.set_item(intern!(py, "outcome"), &outcome_obj)?;
+            info.set_item(intern!(py, "concept_schema"), &schema)?;
+            info_d.set_item(&name, info)?;
+        }
+        Ok(Some(PyTuple::new(
+            py,
+            [
+                obs_d.into_any(),
+                rew_d.into_any(),
+                term_d.into_any(),
+                trunc_d.into_any(),
+                info_d.into_any(),
+                outcome_obj,
+            ],
+        )?))
     }
 
     /// `(observations [nd, obs_len], concepts [nd, 5n+3], concept_masks [nd, 5n+3],

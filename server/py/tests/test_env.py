@@ -164,6 +164,39 @@ def test_bad_actions_raise_and_leave_the_env_usable():
         env.observation_space("attacker_0")
 
 
+@pytest.mark.parametrize("teams", ["2v2", "5v5"])
+def test_the_native_fast_step_answers_as_the_checked_one(teams):
+    """Plain-int actions take the native one-call path; numpy ints take the checked Python one.
+    Both give the same dicts, step after step, over whole episodes with their play-outs."""
+    fast, slow = intervene.parallel_env(teams, seed=5), intervene.parallel_env(teams, seed=5)
+    rng = np.random.default_rng(1)
+    for _episode in range(4):
+        fast.reset(), slow.reset()
+        while fast.agents:
+            row = rng.integers(0, 6, len(fast.agents))
+            a = fast.step({n: int(x) for n, x in zip(fast.agents, row)})
+            b = slow.step({n: np.int64(x) for n, x in zip(slow.agents, row)})
+            for fa, fb in zip(a, b):
+                assert fa.keys() == fb.keys()
+                for agent in fa:
+                    x, y = fa[agent], fb[agent]
+                    if isinstance(x, dict):
+                        assert x.keys() == y.keys()
+                        for k in x:
+                            if isinstance(x[k], np.ndarray):
+                                np.testing.assert_array_equal(x[k], y[k], err_msg=k)
+                                assert x[k].dtype == y[k].dtype
+                            else:
+                                assert x[k] == y[k], k
+                    elif isinstance(x, np.ndarray):
+                        np.testing.assert_array_equal(x, y)
+                        assert x.shape == y.shape and x.dtype == y.dtype
+                    else:
+                        assert x == y and type(x) is type(y)
+            assert fast.agents == slow.agents and fast.steps == slow.steps
+        assert fast.outcome == slow.outcome
+
+
 def test_step_after_the_end_raises():
     env = intervene.parallel_env("2v2", seed=0)
     with pytest.raises(RuntimeError, match="reset"):

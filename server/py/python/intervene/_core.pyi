@@ -2,7 +2,7 @@
 game one at a time (``Game``) and many at once (``VecGame``). Use them through
 ``intervene.parallel_env`` and ``intervene.VectorEnv``; these are their building blocks."""
 
-from typing import List, Optional, Tuple
+from typing import Any, Dict, List, Optional, Tuple
 
 import numpy as np
 import numpy.typing as npt
@@ -35,6 +35,13 @@ class Game:
         """One action per defender; the outcome's name once the episode has ended, else None."""
     def play_out(self) -> Tuple[str, npt.NDArray[np.float32]]:
         """Plays the episode out with no-ops; the outcome and each defender's summed rewards."""
+    def step_dicts(
+        self, actions: Dict[str, int], names: Tuple[str, ...], ctx: Tuple[Any, ...]
+    ) -> Optional[Tuple[Dict[str, Any], Dict[str, float], Dict[str, bool], Dict[str, bool], Dict[str, Dict[str, Any]], Optional[str]]]:
+        """TagParallelEnv.step in one call for plain-int actions of exactly ``names``; None (nothing
+        changed) for any other input. Returns the env's five dicts and the outcome."""
+    def trace(self) -> List[Optional[List[int]]]:
+        """Every step's actions since the last reset, None for a play-out."""
     def arrays(
         self,
     ) -> Tuple[

@@ -140,10 +140,13 @@ class TagParallelEnv(ParallelEnv):
         self._seeded_once = False
         self._actions = np.zeros(nd, dtype=np.int64)
         self._ended = True
-        # The episode as it can be replayed: its seed and every native step's actions (None: the
-        # play-out once every defender is tagged).
+        # The episode as it can be replayed: its seed, and the native game's trace of every step's
+        # actions (None: the play-out once every defender is tagged).
         self._episode_seed: Optional[int] = None
-        self._trace: list = []
+        # What the native fast path of step() needs: the agents in order, and the infos' shared
+        # parts (the schema, the two action masks, the reward terms' names).
+        self._names = tuple(self.possible_agents)
+        self._ctx = (self.concept_schema, _MASK_ALIVE, _MASK_TAGGED, REWARD_TERMS)
         n_agents = nd + self._game.n_attackers
         self.state_space = spaces.Box(-np.inf, np.inf, (len(STATE_COLUMNS) * n_agents + 1,), np.float32)
 
@@ -154,7 +157,7 @@ class TagParallelEnv(ParallelEnv):
             "np_random_seed": self.np_random_seed,
             "seeded_once": self._seeded_once,
             "episode_seed": self._episode_seed,
-            "trace": [None if a is None else a.copy() for a in self._trace],
+            "trace": self._game.trace() if self._episode_seed is not None else [],
             "agents": list(self.agents),
             "ended": self._ended,
         }
@@ -170,16 +173,10 @@ class TagParallelEnv(ParallelEnv):
             for a in state["trace"]:
                 if a is None:
                     self._game.play_out()
-                    self._trace.append(None)
                 else:
-                    self._native_step(np.asarray(a, dtype=np.int64))
+                    self._game.step(np.asarray(a, dtype=np.int64))
         self.agents = list(state["agents"])
         self._ended = state["ended"]
-
-    def _native_step(self, actions: np.ndarray):
-        outcome = self._game.step(actions)
-        self._trace.append(actions.copy())
-        return outcome
 
     def observation_space(self, agent: str) -> spaces.Box:
         return self.observation_spaces[self._agent_check(agent)]
@@ -201,7 +198,7 @@ class TagParallelEnv(ParallelEnv):
         self._seeded_once = True
         episode_seed = int(self.np_random.integers(0, _SEED_LIMIT))
         self._game.reset(episode_seed)
-        self._episode_seed, self._trace = episode_seed, []
+        self._episode_seed = episode_seed
         self.agents = list(self.possible_agents)
         self._ended = False
         obs, concepts, masks, _rewards, alive = self._game.arrays()
@@ -211,6 +208,16 @@ class TagParallelEnv(ParallelEnv):
     def step(self, actions: dict):
         if self._ended or not self.agents:
             raise RuntimeError("step() called after the episode ended; call reset() first")
+        if type(actions) is dict:
+            # The usual input (every agent, plain ints in range) is stepped and answered in one
+            # native call; anything else comes back None and is checked below.
+            done = self._game.step_dicts(actions, self._names, self._ctx)
+            if done is not None:
+                outcome = done[5]
+                if outcome is not None:
+                    self.agents = []
+                    self._ended = True
+                return done[:5]
         if not isinstance(actions, dict):
             raise TypeError(f"actions must be a dict of agent name to action, got {type(actions).__name__}")
         index, values = self._index, [0] * len(self.possible_agents)
@@ -225,13 +232,12 @@ class TagParallelEnv(ParallelEnv):
             missing = [a for a in self.agents if a not in actions]
             raise ValueError(f"missing actions for {missing}; every agent in env.agents acts each step")
         self._actions[:] = values
-        outcome = self._native_step(self._actions)
+        outcome = self._game.step(self._actions)
         obs, concepts, masks, rewards, alive = self._game.arrays()
         if outcome is None and not alive.any():
             # Every defender is out: play the rest out (their actions are ignored anyway), in one
-            # native call; the trace marks it with None.
+            # native call; the game's trace marks it with None.
             outcome, rest = self._game.play_out()
-            self._trace.append(None)
             rewards = rewards + rest
             obs, concepts, masks, _, alive = self._game.arrays()
         # `agents` is every possible agent, in order, until the end.

@@ -57,8 +57,14 @@ class IterNorm(nn.Module):
         return mean, p / trace.sqrt()
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if self.training:
-            mean, w = self.batch_statistics(x)
+        return self.whiten(x, self.training)
+
+    def whiten(self, x: torch.Tensor, batch_statistics: bool, rows: Optional[torch.Tensor] = None) -> torch.Tensor:
+        """Whitens ``x`` ``[n, d]``: with the statistics of its rows ``rows`` (a bool mask ``[n]``,
+        all rows when None; padded rows stay out of them) and an update of the running ones when
+        ``batch_statistics``, else with the running statistics."""
+        if batch_statistics:
+            mean, w = self.batch_statistics(x if rows is None else x[rows])
             with torch.no_grad():
                 m = self.momentum
                 self.running_mean.mul_(1.0 - m).add_(mean.squeeze(0).detach() * m)
@@ -170,24 +176,11 @@ class ConceptPolicy(nn.Module):
         ``logits [rows, 6]``, ``value [rows, 1]``, ``concepts`` and ``applied`` ``[rows, j]`` (None
         for base) and ``state`` (hidden, cell).
         """
-        batch, seq, _ = obs.shape
+        batch = obs.shape[0]
         if state is None:
             state = self.initial_state(batch)
-        x = torch.relu(self.fc2(torch.relu(self.fc1(obs))))
-        x, state = self.lstm(x, starts, state)
-        z = self.norm(self.bottleneck(x.reshape(batch * seq, self.hidden)))
-        j = self.n_concepts
-        if j == 0:
-            concepts = applied = None
-            head_in = z
-        else:
-            concepts = self.group_softmax(z[:, :j])
-            if intervention is not None:
-                mask, values = intervention
-                applied = concepts * (1.0 - mask) + values * mask
-            else:
-                applied = concepts
-            head_in = torch.cat([applied, z[:, j : j + self.residual]], 1) if self.residual else applied
+        z, state = self.encode(obs, starts, state)
+        concepts, applied, head_in = self.concept_layer(self.norm(z), intervention)
         return {
             "logits": self.policy(head_in),
             "value": self.value(head_in),
@@ -195,6 +188,28 @@ class ConceptPolicy(nn.Module):
             "applied": applied,
             "state": state,
         }
+
+    def encode(self, obs: torch.Tensor, starts: torch.Tensor, state: Tuple[torch.Tensor, torch.Tensor]):
+        """The trunk up to the bottleneck, before IterNorm: ``([batch * seq, j + k], state)``."""
+        batch, seq, _ = obs.shape
+        x = torch.relu(self.fc2(torch.relu(self.fc1(obs))))
+        x, state = self.lstm(x, starts, state)
+        return self.bottleneck(x.reshape(batch * seq, self.hidden)), state
+
+    def concept_layer(self, z: torch.Tensor, intervention: Optional[Tuple[torch.Tensor, torch.Tensor]] = None):
+        """The whitened bottleneck ``z`` to ``(concepts, applied, head_in)``: the group softmax,
+        the intervention, then the concepts with the residual (concepts None for base)."""
+        j = self.n_concepts
+        if j == 0:
+            return None, None, z
+        concepts = self.group_softmax(z[:, :j])
+        if intervention is not None:
+            mask, values = intervention
+            applied = concepts * (1.0 - mask) + values * mask
+        else:
+            applied = concepts
+        head_in = torch.cat([applied, z[:, j : j + self.residual]], 1) if self.residual else applied
+        return concepts, applied, head_in
 
 
 def load_export(folder: Union[str, Path], dtype: torch.dtype = torch.float32) -> ConceptPolicy:

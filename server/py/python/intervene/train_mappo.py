@@ -167,6 +167,15 @@ def huber(d: torch.Tensor, delta: float) -> torch.Tensor:
     return 0.5 * quad * quad + delta * (a - quad)
 
 
+def discrete_nodes(schema: dict) -> torch.Tensor:
+    """1 on the concept nodes of discrete groups, 0 on continuous ones (``[j]``, the model's layout)."""
+    discrete = torch.zeros(len(schema["full_index"]))
+    for g in schema["groups"]:
+        if g["kind"] == "discrete":
+            discrete[g["offset"] : g["offset"] + g["len"]] = 1.0
+    return discrete
+
+
 def concept_loss(pred, oracle, valid, discrete, gamma):
     """Focal on discrete nodes, squared error on continuous ones, summed over valid nodes,
     averaged over rows (``intervene_policy::loss::concept_loss``)."""
@@ -218,12 +227,7 @@ class Trainer:
         self.rng = np.random.default_rng(args.seed + 2)
         schema = self.config["schema"]
         self.full_index = np.asarray(schema["full_index"], np.int64)
-        j = len(self.full_index)
-        discrete = np.zeros(j, np.float32)
-        for g in schema["groups"]:
-            if g["kind"] == "discrete":
-                discrete[g["offset"] : g["offset"] + g["len"]] = 1.0
-        self.discrete = torch.from_numpy(discrete)
+        self.discrete = discrete_nodes(schema)
         rows = self.env.num_envs
         self.state = self.model.initial_state(rows)
         self.starts = np.ones(rows, np.float32)
