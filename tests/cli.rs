@@ -1324,3 +1324,50 @@ fn every_correction_blame_reports_replays_to_a_win_and_the_uncorrected_replay_lo
         assert!(stderr(&o).contains(field), "{bad}: {}", stderr(&o));
     }
 }
+
+#[test]
+fn study_on_ray_and_its_task_refuse_bad_input_clearly() {
+    let root = scratch("study-ray-bad");
+    let _ = std::fs::remove_dir_all(&root);
+    // --ray belongs to --train.
+    let o = intervene(&["study", "--runs", root.to_str().unwrap(), "--ray", "auto"]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("--train"), "{}", stderr(&o));
+    // A Python without Ray is named, with the line that installs it, before anything starts.
+    let o = Command::new(env!("CARGO_BIN_EXE_intervene"))
+        .args([
+            "study",
+            "--train",
+            "--runs",
+            root.to_str().unwrap(),
+            "--ray",
+            "auto",
+        ])
+        .args(["--only", "2v2/hard/seed-1", "--samples", "10240"])
+        .env("INTERVENE_PYTHON", "/nonexistent/python3")
+        .env("RUST_BACKTRACE", "0")
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("cannot start `/nonexistent/python3`")
+            && stderr(&o).contains("pip install 'ray==2.60.0'"),
+        "{}",
+        stderr(&o)
+    );
+    assert!(!root.join("2v2").exists(), "no run started");
+    // The task a node runs names a run of the plan, or says what a key looks like.
+    let o = intervene(&[
+        "study-task",
+        "--runs",
+        root.to_str().unwrap(),
+        "--key",
+        "2v2/hard/seed-99",
+    ]);
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("no run `2v2/hard/seed-99` in the study's plan"),
+        "{}",
+        stderr(&o)
+    );
+}

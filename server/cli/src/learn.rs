@@ -111,6 +111,16 @@ pub fn train(req: TrainRequest) -> Result<()> {
     let on_cpu = intervene_policy::device::is_cpu(&req.device);
     let update = req.update.or((!on_cpu).then_some(UpdatePath::Autodiff));
     let start = if req.resume {
+        // Says where it picks up (a resumed run's log shows it), if the checkpoint reads; a bad
+        // one is refused by `train` below with the file named.
+        if let Ok(p) = intervene_train::RunDir::new(&req.out).progress() {
+            println!(
+                "resuming {} from its checkpoint: iteration {}, {} samples",
+                req.out.display(),
+                p.iteration,
+                p.global_step
+            );
+        }
         intervene_train::Start::Resume {
             total_steps: req.steps,
             update,

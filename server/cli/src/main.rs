@@ -48,6 +48,25 @@ enum Command {
     Eval(EvalArgs),
     /// The reproduction study's tables and figures from runs over seeds (Table 1, Figure 3).
     Study(StudyArgs),
+    /// One run of the study's plan, new or resumed (what a `study --train --ray` task runs on its node).
+    #[command(hide = true)]
+    StudyTask(StudyTaskArgs),
+}
+
+#[derive(Args, Debug)]
+struct StudyTaskArgs {
+    /// Root of the runs (shared by every node).
+    #[arg(long)]
+    runs: PathBuf,
+    /// The run: <teams>/<name>/seed-<k>.
+    #[arg(long)]
+    key: String,
+    /// Threads of its trainer.
+    #[arg(long, default_value_t = 1)]
+    threads: usize,
+    /// Samples instead of the plan's.
+    #[arg(long)]
+    samples: Option<u64>,
 }
 
 #[derive(Args, Debug)]
@@ -82,6 +101,15 @@ struct StudyArgs {
     /// With --train: only the runs whose <teams>/<name>/seed-<k> starts with this (repeatable).
     #[arg(long)]
     only: Vec<String>,
+    /// With --train: run the plan as Ray tasks on the cluster at this address (`auto`, HOST:6379,
+    /// ray://HOST:10001), with the runs on storage every node shares and this program at the same
+    /// path on every node; INTERVENE_PYTHON names the Python that has Ray (default python3).
+    #[arg(long, value_name = "ADDRESS", requires = "train")]
+    ray: Option<String>,
+    /// With --ray: retries of a run whose task failed or whose node was lost (each resumes from
+    /// the run's checkpoint).
+    #[arg(long, default_value_t = 3)]
+    retries: u32,
     /// Also copy the best seed of every model (hard, soft, base per team size; by selection score)
     /// into this folder as <variant>-<teams>/, the dashboard's models (e.g. assets/models).
     #[arg(long)]
@@ -354,16 +382,29 @@ fn main() -> Result<()> {
                     flag.store(true, std::sync::atomic::Ordering::SeqCst);
                 })
                 .context("installing the Ctrl-C handler")?;
-                let (ran, failed) = plan::train_all(
-                    &plan::TrainPlan {
-                        runs: a.runs.clone(),
-                        workers: a.workers,
-                        threads: a.threads,
-                        samples: a.samples,
-                        only: a.only,
-                    },
-                    &stop,
-                )?;
+                let train_plan = plan::TrainPlan {
+                    runs: a.runs.clone(),
+                    workers: a.workers,
+                    threads: a.threads,
+                    samples: a.samples,
+                    only: a.only,
+                };
+                let (ran, failed) = match &a.ray {
+                    Some(address) => {
+                        let ray = intervene_study::ray::RayPlan {
+                            address: address.clone(),
+                            python: std::env::var("INTERVENE_PYTHON")
+                                .unwrap_or_else(|_| "python3".into()),
+                            retries: a.retries,
+                        };
+                        let s = intervene_study::ray::train_on_ray(&train_plan, &ray, &stop)?;
+                        (
+                            s.done.len() + s.failed.len() + s.stopped.len(),
+                            s.failed.len(),
+                        )
+                    }
+                    None => plan::train_all(&train_plan, &stop)?,
+                };
                 if stop.load(std::sync::atomic::Ordering::SeqCst) {
                     println!("study --train: stopped; run it again to resume");
                     return Ok(());
@@ -384,6 +425,14 @@ fn main() -> Result<()> {
                 readme: a.readme,
                 ship: a.ship,
             })
+        }
+        Command::StudyTask(a) => {
+            // SIGTERM (a cancelled task) or Ctrl-C: the trainer saves its checkpoint and exits.
+            let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+            let flag = stop.clone();
+            ctrlc::set_handler(move || flag.store(true, std::sync::atomic::Ordering::SeqCst))
+                .context("installing the signal handler")?;
+            plan::train_one(&a.runs, &a.key, a.threads, a.samples, &stop)
         }
         Command::Train(a) => {
             let concepts = a

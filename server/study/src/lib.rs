@@ -32,6 +32,7 @@ pub mod figure3;
 pub mod figure4;
 pub mod format;
 pub mod plan;
+pub mod ray;
 pub mod report;
 pub mod runs;
 pub mod ship;

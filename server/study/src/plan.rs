@@ -19,7 +19,10 @@
 //! Each job is `intervene train` in a child process on `RUNS/<teams>/<name>/seed-<k>/`, with
 //! its output in `seed-<k>.log` beside the folder. A finished job leaves `done` in its folder and
 //! is skipped from then on. A job that holds a checkpoint resumes from it, so an interrupted study
-//! picks up where it stopped. `workers` jobs run at once, each on `threads` threads.
+//! picks up where it stopped. `workers` jobs run at once, each on `threads` threads. A run's
+//! trainer holds `seed-<k>.lock` beside its folder (which holds its process id), so that two coordinators (or a cluster task
+//! and its retry, `ray`) never train one run at once, and gets SIGTERM (saving its checkpoint) if
+//! the process that started it dies.
 
 use anyhow::{bail, Context, Result};
 use intervene_train::RunDir;
@@ -169,6 +172,67 @@ pub struct TrainPlan {
     pub only: Vec<String>,
 }
 
+/// The jobs of the plan that `req` selects (`only`, with `samples` applied) and that are not
+/// done, in the plan's order.
+pub fn pending(req: &TrainPlan) -> Vec<Job> {
+    plan()
+        .into_iter()
+        .filter(|j| req.only.is_empty() || req.only.iter().any(|o| j.selected_by(o)))
+        .map(|mut j| {
+            if let Some(s) = req.samples {
+                j.samples = s;
+            }
+            j
+        })
+        .filter(|j| !RunDir::new(req.runs.join(j.key())).is_done())
+        .collect()
+}
+
+/// Trains (or resumes) the one job `key` of the plan in `runs`, as `train_all` runs each of its
+/// jobs: `intervene study-task`, what a cluster's task runs on its node (`ray`). Done is `Ok`;
+/// a failure or a stop before the job's samples is an error. `stop` forwards one SIGTERM to the
+/// trainer, which saves its checkpoint.
+pub fn train_one(
+    runs: &Path,
+    key: &str,
+    threads: usize,
+    samples: Option<u64>,
+    stop: &AtomicBool,
+) -> Result<()> {
+    if threads == 0 {
+        bail!("--threads must be at least 1");
+    }
+    let Some(mut job) = plan().into_iter().find(|j| j.key() == key) else {
+        bail!("no run `{key}` in the study's plan (keys are <teams>/<name>/seed-<k>, such as 2v2/hard/seed-1)");
+    };
+    if let Some(s) = samples {
+        job.samples = s;
+    }
+    if RunDir::new(runs.join(key)).is_done() {
+        return Ok(());
+    }
+    let exe = std::env::current_exe().context("finding the intervene program")?;
+    let children: Mutex<Vec<u32>> = Mutex::new(Vec::new());
+    let finished = AtomicBool::new(false);
+    std::thread::scope(|s| {
+        s.spawn(|| {
+            let mut signalled = false;
+            while !finished.load(Ordering::SeqCst) {
+                if stop.load(Ordering::SeqCst) && !signalled {
+                    for &pid in children.lock().unwrap_or_else(|e| e.into_inner()).iter() {
+                        terminate(pid);
+                        signalled = true;
+                    }
+                }
+                std::thread::sleep(std::time::Duration::from_millis(100));
+            }
+        });
+        let result = run_job(&exe, runs, &job, threads, &children);
+        finished.store(true, Ordering::SeqCst);
+        result
+    })
+}
+
 /// The coordinator's process id, in the runs root while `study --train` runs, so that scripts
 /// (`scripts/study-save`, `scripts/study-stop`) signal this process and its children by id.
 pub const PID_FILE: &str = "study-train.pid";
@@ -183,17 +247,7 @@ pub fn train_all(req: &TrainPlan, stop: &AtomicBool) -> Result<(usize, usize)> {
         bail!("--workers and --threads must be at least 1");
     }
     let exe = std::env::current_exe().context("finding the intervene program")?;
-    let jobs: VecDeque<Job> = plan()
-        .into_iter()
-        .filter(|j| req.only.is_empty() || req.only.iter().any(|o| j.selected_by(o)))
-        .map(|mut j| {
-            if let Some(s) = req.samples {
-                j.samples = s;
-            }
-            j
-        })
-        .filter(|j| !RunDir::new(req.runs.join(j.key())).is_done())
-        .collect();
+    let jobs: VecDeque<Job> = pending(req).into();
     if jobs.is_empty() {
         println!("study --train: every selected run is done");
         return Ok((0, 0));
@@ -290,6 +344,11 @@ fn run_job(
         .append(true)
         .open(&log_path)
         .with_context(|| format!("opening {}", log_path.display()))?;
+    // One trainer per run, whoever started it: a retry of a job whose last trainer is still
+    // saving waits for it. The trainer inherits the lock, so it is held until the trainer too
+    // has exited.
+    let lock_path = parent.join(format!("seed-{}.lock", job.seed));
+    let lock = lock_run(&lock_path)?;
     let mut cmd = Command::new(exe);
     cmd.arg("train").arg("--out").arg(dir);
     cmd.args([
@@ -311,6 +370,25 @@ fn run_job(
     // Its own process group: a Ctrl-C at the terminal reaches the coordinator only, which
     // forwards one SIGTERM (a second signal would make `train` abort without saving).
     cmd.process_group(0);
+    let lock_fd = std::os::fd::AsRawFd::as_raw_fd(&lock);
+    // SAFETY: between fork and exec only async-signal-safe calls (fcntl, prctl) on this
+    // process's own descriptor and settings.
+    unsafe {
+        cmd.pre_exec(move || {
+            // Keep the run's lock open in the trainer.
+            let flags = libc::fcntl(lock_fd, libc::F_GETFD);
+            if flags < 0 || libc::fcntl(lock_fd, libc::F_SETFD, flags & !libc::FD_CLOEXEC) < 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            // If this process dies (a killed coordinator or cluster task), the trainer gets one
+            // SIGTERM: it saves its checkpoint and exits rather than train on unsupervised.
+            #[cfg(target_os = "linux")]
+            if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) < 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            Ok(())
+        });
+    }
     let mut child = cmd
         .stdin(Stdio::null())
         .stdout(log.try_clone()?)
@@ -318,6 +396,12 @@ fn run_job(
         .spawn()
         .with_context(|| format!("starting {}", exe.display()))?;
     let pid = child.id();
+    // The lock file names its holder: the trainer's process id.
+    let mut holder = &lock;
+    let _ = holder.set_len(0).and_then(|()| {
+        use std::io::Write;
+        writeln!(holder, "{pid}")
+    });
     children.lock().unwrap_or_else(|e| e.into_inner()).push(pid);
     // Wait without reaping (WNOWAIT), so that the id stays this child's, and no other process's,
     // until it has left the list a stop is forwarded to.
@@ -350,6 +434,36 @@ fn run_job(
         run.mark_done()?;
     }
     Ok(())
+}
+
+/// Takes the exclusive lock of a run (`flock` on `path`), waiting for a previous holder (a
+/// trainer that is still saving) for up to ten minutes.
+fn lock_run(path: &Path) -> Result<std::fs::File> {
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(path)
+        .with_context(|| format!("opening {}", path.display()))?;
+    let fd = std::os::fd::AsRawFd::as_raw_fd(&file);
+    let started = std::time::Instant::now();
+    loop {
+        // SAFETY: flock(2) on a descriptor this function owns.
+        if unsafe { libc::flock(fd, libc::LOCK_EX | libc::LOCK_NB) } == 0 {
+            return Ok(file);
+        }
+        let err = std::io::Error::last_os_error();
+        if err.raw_os_error() != Some(libc::EWOULDBLOCK) {
+            return Err(err).with_context(|| format!("locking {}", path.display()));
+        }
+        if started.elapsed() > std::time::Duration::from_secs(600) {
+            bail!(
+                "another trainer has held {} for ten minutes; is a second `study --train` running on this run?",
+                path.display()
+            );
+        }
+        std::thread::sleep(std::time::Duration::from_millis(200));
+    }
 }
 
 /// Blocks until child `pid` has exited, leaving it for [`std::process::Child::wait`] to reap.
