@@ -16,6 +16,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -23,7 +24,7 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[3]
 BIN = REPO / "target" / "release" / "intervene"
-ITERATION = 10240  # samples per training iteration (intervene train's batch)
+ITERATION = 10240  # samples per training iteration asked (intervene train's batch)
 ITERATIONS = 10
 
 pytestmark = pytest.mark.skipif(os.environ.get("INTERVENE_RAY_TEST") != "1", reason="Ray test: run `scripts/test-python --ray`")
@@ -35,23 +36,52 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+def _stop_head(temp_dir: str):
+    """Stops this test's head only: the processes whose command lines name its temp dir (the GCS,
+    the raylet and their helpers; the workers exit with the raylet). `ray stop` would stop every
+    Ray instance on the machine."""
+    def ours():
+        pids = []
+        for proc in Path("/proc").iterdir():
+            if proc.name.isdigit() and int(proc.name) != os.getpid():
+                try:
+                    if temp_dir.encode() in (proc / "cmdline").read_bytes():
+                        pids.append(int(proc.name))
+                except OSError:
+                    pass
+        return pids
+
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        for pid in ours():
+            try:
+                os.kill(pid, sig)
+            except ProcessLookupError:
+                pass
+        deadline = time.time() + 15
+        while ours() and time.time() < deadline:
+            time.sleep(0.2)
+
+
 @pytest.fixture
-def ray_head(tmp_path):
+def ray_head():
     ray_cli = Path(sys.executable).parent / "ray"
     if not ray_cli.exists():
         pytest.skip("no `ray` command beside this Python")
     port = _free_port()
+    # A short temp dir: Ray's sockets live under it, and socket paths are limited to 107 bytes.
+    temp_dir = tempfile.mkdtemp(prefix="ray-", dir="/tmp")
     env = dict(os.environ, RAY_AUTH_MODE="disabled", PATH=f"{ray_cli.parent}:{os.environ['PATH']}")
-    start = subprocess.run(
-        [str(ray_cli), "start", "--head", "--num-cpus", "2", "--port", str(port), "--disable-usage-stats",
-         "--include-dashboard=false", f"--temp-dir={tmp_path / 'ray'}"],
-        env=env, capture_output=True, text=True, timeout=180,
-    )
-    assert start.returncode == 0, start.stderr[-3000:]
     try:
+        start = subprocess.run(
+            [str(ray_cli), "start", "--head", "--num-cpus", "2", "--port", str(port), "--disable-usage-stats",
+             "--include-dashboard=false", f"--temp-dir={temp_dir}"],
+            env=env, capture_output=True, text=True, timeout=180,
+        )
+        assert start.returncode == 0, start.stderr[-3000:]
         yield f"127.0.0.1:{port}", env
     finally:
-        subprocess.run([str(ray_cli), "stop", "--force"], env=env, capture_output=True, timeout=120)
+        _stop_head(temp_dir)
+        shutil.rmtree(temp_dir, ignore_errors=True)
 
 
 def _metrics(run: Path):
@@ -108,7 +138,11 @@ def test_a_killed_run_is_retried_by_ray_and_resumes_from_its_checkpoint(ray_head
     log = (victim.parent / f"{victim.name}.log").read_text()
     resumed = re.findall(rf"resuming {re.escape(str(victim))} from its checkpoint: iteration (\d+)", log)
     assert len(resumed) == 1 and 5 <= int(resumed[0]) < ITERATIONS, log[-3000:]
-    assert json.loads((victim / "latest" / "state.json").read_text())["global_step"] == ITERATIONS * ITERATION
+    # Ten whole iterations (of 10,300 samples: the batch rounds up to whole sequences).
+    assert json.loads((victim / "latest" / "state.json").read_text())["global_step"] >= ITERATIONS * ITERATION
+    # A second invocation continues the study: here, with every run done, it trains nothing.
+    again = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=900)
+    assert again.returncode == 0 and "every selected run is done" in again.stdout, again.stdout + again.stderr[-3000:]
     # The tables of the study came after the training, and a later `study` evaluates the runs.
     assert (out / "table1.md").exists()
     again = subprocess.run([str(BIN), "study", "--runs", str(runs), "--out", str(tmp_path / "again"), "-n", "4"],

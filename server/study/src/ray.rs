@@ -43,7 +43,7 @@ pub struct RaySummary {
     pub done: Vec<String>,
     /// Runs whose every attempt failed.
     pub failed: Vec<String>,
-    /// Runs stopped by Ctrl-C (with their checkpoints saved).
+    /// Runs stopped by Ctrl-C (with their checkpoints saved), or not started because of it.
     pub stopped: Vec<String>,
     /// Runs that needed more than one attempt.
     pub retried: Vec<String>,
@@ -202,6 +202,9 @@ fn report(lines: impl BufRead) -> Option<RaySummary> {
             "stopped" => println!(
                 "study --train --ray: {run} stopped with its checkpoint saved; `study --train` again resumes it"
             ),
+            "not_started" => {
+                println!("study --train --ray: {run} not started (the stop came first)")
+            }
             "failed" => eprintln!(
                 "study --train --ray: {run} failed: {} (log: {log})",
                 e.error.unwrap_or_default()

@@ -10,9 +10,12 @@ Ray retries (`max_retries`), and the retry resumes from the checkpoint. A lost n
 worker is retried by Ray the same way.
 
 Events go to stdout as JSON lines, which ray.rs prints: {"run", "status": queued | running |
-retrying | done | failed | stopped, "attempt", "node", "log", "error"}, then {"summary": {...}}.
-SIGINT (ray.rs forwards its Ctrl-C) cancels every task: a cancelled task sends SIGTERM to its
-study-task, whose trainer saves its checkpoint, and waits for it.
+retrying | done | failed | stopped | not_started, "attempt", "node", "log", "error"}, then {"summary": {...}}.
+SIGINT (ray.rs forwards its Ctrl-C) writes a stop file in the runs' root (shared storage), which
+every task looks for once a second: a running task sends SIGTERM to its study-task, whose trainer
+saves its checkpoint, waits for it and reports the run stopped; a task that starts after it
+trains nothing. Not `ray.cancel`, which does not interrupt a task waiting on a child process, and
+no `ray.get` in a task: a task blocked in it lends its CPU to the next run.
 """
 
 import json
@@ -20,6 +23,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 
 spec = json.load(sys.stdin)
 
@@ -50,7 +54,9 @@ class RunImpossible(Exception):
 
 @ray.remote
 class Progress:
-    """Where the tasks report that they started (an attempt count per run)."""
+    """Where the tasks report that they started (an attempt count per run). The tasks only send
+    to it: a task blocked in ray.get gives its CPU back to the scheduler, which would start a
+    second run on it."""
 
     def __init__(self):
         self.attempts, self.events = {}, []
@@ -75,31 +81,51 @@ def _die_with_parent():
         pass
 
 
-def train_run(progress, exe, runs, key, threads, samples, log):
-    """One run on this node (a Ray task)."""
+def _last_line(path):
+    try:
+        with open(path, "rb") as f:
+            f.seek(0, os.SEEK_END)
+            f.seek(max(0, f.tell() - 4096))
+            lines = [line for line in f.read().decode("utf-8", "replace").splitlines() if line.strip()]
+        return lines[-1] if lines else ""
+    except OSError:
+        return ""
+
+
+def train_run(progress, exe, runs, key, threads, samples, log, stop_file):
+    """One run on this node (a Ray task): study-task, its output appended to the run's log."""
     node = ray.util.get_node_ip_address()
     if not os.access(exe, os.X_OK):
         raise RunImpossible(
             f"node {node} has no intervene program at {exe}: put it at the same path on every node "
             "(on the shared filesystem, say)"
         )
-    attempt = ray.get(progress.started.remote(key, node))
+    if os.path.exists(stop_file):
+        return {"node": node, "stopped": True, "started": False}
+    progress.started.remote(key, node)
     cmd = [exe, "study-task", "--runs", runs, "--key", key, "--threads", str(threads)]
     if samples is not None:
         cmd += ["--samples", str(samples)]
-    child = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                             text=True, start_new_session=True, preexec_fn=_die_with_parent)
-    try:
-        out, _ = child.communicate()
-    except KeyboardInterrupt:
-        # ray.cancel: one SIGTERM, which study-task forwards to the trainer (it saves and exits).
-        child.send_signal(signal.SIGTERM)
-        child.wait()
-        raise
+    os.makedirs(os.path.dirname(log), exist_ok=True)
+    with open(log, "ab") as out:
+        child = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=out, stderr=out,
+                                 start_new_session=True, preexec_fn=_die_with_parent)
+    stopped = False
+    while True:
+        try:
+            child.wait(timeout=1.0)
+            break
+        except subprocess.TimeoutExpired:
+            if not stopped and os.path.exists(stop_file):
+                # One SIGTERM, which study-task forwards to the trainer: it saves and exits.
+                child.send_signal(signal.SIGTERM)
+                stopped = True
+    # study-task exits 0 only for a run that reached its samples, stopped or not.
+    if stopped and child.returncode != 0:
+        return {"node": node, "stopped": True}
     if child.returncode != 0:
-        tail = out.strip().splitlines()[-1] if out.strip() else f"exit status {child.returncode}"
-        raise RunFailed(f"attempt {attempt} on {node}: {tail} (log: {log})")
-    return {"node": node, "attempt": attempt}
+        raise RunFailed(f"on {node}: {_last_line(log) or f'exit status {child.returncode}'}")
+    return {"node": node, "stopped": False}
 
 
 def main():
@@ -114,6 +140,8 @@ def main():
         )
         sys.exit(4)
     progress = Progress.remote()
+    # This invocation's stop file, on the shared storage every task sees; removed at the end.
+    stop_file = os.path.join(spec["runs"], f".study-ray-stop-{os.getpid()}-{int(time.time())}")
     task = ray.remote(train_run)
     pending = {}
     for job in spec["jobs"]:
@@ -122,7 +150,7 @@ def main():
             max_retries=spec["retries"],
             retry_exceptions=[RunFailed],
             name=f"intervene train {job['key']}",
-        ).remote(progress, spec["exe"], spec["runs"], job["key"], job["threads"], spec["samples"], job["log"])
+        ).remote(progress, spec["exe"], spec["runs"], job["key"], job["threads"], spec["samples"], job["log"], stop_file)
         pending[ref] = job
         emit(run=job["key"], status="queued", log=job["log"])
     seen_attempts = {}
@@ -138,11 +166,12 @@ def main():
     stopping = False
 
     def stop(_signum, _frame):
+        # The tasks that run stop their trainers (which save); the queued ones start none.
         nonlocal stopping
         if not stopping:
             stopping = True
-            for ref in list(pending):
-                ray.cancel(ref, force=False)
+            with open(stop_file, "w") as f:
+                f.write(f"{os.getpid()}\n")
 
     signal.signal(signal.SIGINT, stop)
     signal.signal(signal.SIGTERM, stop)
@@ -153,20 +182,22 @@ def main():
             job = pending.pop(ref)
             try:
                 r = ray.get(ref)
-                done.append(job["key"])
-                emit(run=job["key"], status="done", attempt=r["attempt"], node=r["node"])
-            except (ray.exceptions.TaskCancelledError, ray.exceptions.RayTaskError) as e:
-                cause = getattr(e, "cause", None)
-                if stopping and (isinstance(e, ray.exceptions.TaskCancelledError) or isinstance(cause, KeyboardInterrupt)):
+                if r["stopped"]:
                     stopped.append(job["key"])
-                    emit(run=job["key"], status="stopped", log=job["log"])
+                    emit(run=job["key"], status="stopped" if r.get("started", True) else "not_started", log=job["log"])
                 else:
-                    failed.append(job["key"])
-                    msg = str(cause) if cause is not None else str(e).strip().splitlines()[-1]
-                    emit(run=job["key"], status="failed", log=job["log"], attempt=seen_attempts.get(job["key"]), error=msg)
+                    done.append(job["key"])
+                    emit(run=job["key"], status="done", attempt=seen_attempts.get(job["key"], 1), node=r["node"])
+            except ray.exceptions.RayTaskError as e:
+                cause = getattr(e, "cause", None)
+                failed.append(job["key"])
+                msg = str(cause) if cause is not None else str(e).strip().splitlines()[-1]
+                emit(run=job["key"], status="failed", log=job["log"], attempt=seen_attempts.get(job["key"]), error=msg)
             except ray.exceptions.RayError as e:
                 failed.append(job["key"])
                 emit(run=job["key"], status="failed", log=job["log"], error=str(e).strip().splitlines()[-1])
+    if os.path.exists(stop_file):
+        os.remove(stop_file)
     emit(summary={"done": done, "failed": failed, "stopped": stopped,
                   "retried": sorted(k for k, a in seen_attempts.items() if a > 1)})
 
