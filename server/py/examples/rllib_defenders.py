@@ -132,8 +132,12 @@ def main():
     a = ap.parse_args()
 
     register_env(ENV_NAME, make_env)
-    # RAY_ADDRESS (a cluster) when set, else a local instance.
-    ray.init(num_cpus=None if os.environ.get("RAY_ADDRESS") else a.num_cpus, include_dashboard=False)
+    # RAY_ADDRESS (a cluster) when set, else a new local instance ("local": never a cluster that
+    # another program left running on this machine).
+    if os.environ.get("RAY_ADDRESS"):
+        ray.init(include_dashboard=False)
+    else:
+        ray.init(address="local", num_cpus=a.num_cpus, include_dashboard=False)
     algo = build_config(a).build_algo()
     last = {}
     metrics = open(a.metrics, "a") if a.metrics else None

@@ -149,7 +149,7 @@ def test_a_killed_run_is_retried_by_ray_and_resumes_from_its_checkpoint(ray_head
                            env=env, capture_output=True, text=True, timeout=900)
     assert again.returncode == 0, again.stderr[-3000:]
     table = (tmp_path / "again" / "table1.md").read_text()
-    assert "| 2v2 |" in table, table
+    assert "## 2v2, `sim`" in table and "| hard | 10 |" in table, table
     print(f"tiny plan on Ray (10 runs x {ITERATIONS} iterations, 2 CPUs, one retry): {wall:.0f} s")
 
 

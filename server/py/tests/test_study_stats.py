@@ -30,6 +30,26 @@ def bound_tol(low, high):
     return 0.005 + 0.1 * abs(high - low)
 
 
+def atom_gap(values, bound):
+    """With few seeds the bootstrap means take few values (atoms), and a percentile bound sits on
+    one of them: two Monte-Carlo estimates of it can land on neighbouring atoms. The gap between
+    the atoms on either side of ``bound`` (0 where the arm is too large to enumerate)."""
+    n = len(values)
+    if n > 6:
+        return 0.0
+    grids = np.meshgrid(*([values] * n), indexing="ij")
+    atoms = np.unique(np.round(sum(grids).ravel() / n, 12))
+    below, above = atoms[atoms <= bound + 1e-12], atoms[atoms >= bound - 1e-12]
+    lo = below[-1] if len(below) else atoms[0]
+    hi = above[0] if len(above) else atoms[-1]
+    # The bound is on an atom (lo == hi): allow the larger gap to a neighbour.
+    if hi - lo < 1e-12:
+        k = int(np.searchsorted(atoms, lo - 1e-12))
+        gaps = [atoms[k] - atoms[k - 1] if k > 0 else 0.0, atoms[k + 1] - atoms[k] if k + 1 < len(atoms) else 0.0]
+        return max(gaps) + 1e-9
+    return hi - lo + 1e-9
+
+
 def load_claims():
     with CLAIMS.open() as f:
         return json.load(f)["claims"]
@@ -97,8 +117,8 @@ def test_bootstrap_intervals_match_rliable(c):
         )
         assert c[arm]["mean"]["value"] == pytest.approx(point["a"][0], abs=1e-12)
         lo, hi = interval["a"][0, 0], interval["a"][1, 0]
-        assert c[arm]["mean"]["low"] == pytest.approx(lo, abs=bound_tol(lo, hi))
-        assert c[arm]["mean"]["high"] == pytest.approx(hi, abs=bound_tol(lo, hi))
+        assert c[arm]["mean"]["low"] == pytest.approx(lo, abs=max(bound_tol(lo, hi), atom_gap(v, lo)))
+        assert c[arm]["mean"]["high"] == pytest.approx(hi, abs=max(bound_tol(lo, hi), atom_gap(v, hi)))
 
 
 @pytest.mark.parametrize("c", claims_of("paired_t"), ids=ident)
