@@ -117,6 +117,14 @@ fn read_actions(
     Ok(())
 }
 
+impl Game {
+    /// Adds the step just taken with `self.actions` to the trace.
+    fn record_step(&mut self) {
+        self.trace
+            .push(Some(self.actions.iter().map(|a| a.index() as u8).collect()));
+    }
+}
+
 /// Plays `env`'s episode out with no-ops: its outcome and each defender's rewards summed.
 fn play_out(env: &mut Env) -> (Outcome, Vec<f32>) {
     let nd = env.teams().defenders;
@@ -209,8 +217,7 @@ impl Game {
         read_actions(&actions, n, &mut self.actions)?;
         let (env, acts) = (&mut self.env, &self.actions);
         let outcome = py.detach(|| guard(|| env.step(acts)))?;
-        self.trace
-            .push(Some(self.actions.iter().map(|a| a.index() as u8).collect()));
+        self.record_step();
         Ok(outcome.map(Outcome::name))
     }
 
@@ -288,8 +295,7 @@ impl Game {
             }
             (outcome, rewards, played_out)
         })?;
-        self.trace
-            .push(Some(self.actions.iter().map(|a| a.index() as u8).collect()));
+        self.record_step();
         if played_out {
             self.trace.push(None);
         }
@@ -333,15 +339,15 @@ impl Game {
             info.set_item(intern!(py, "concepts"), concepts.get_item(d)?)?;
             info.set_item(intern!(py, "concept_mask"), masks.get_item(d)?)?;
             let t = &terms[d];
-            let term_d_ = PyDict::new(py);
+            let terms_d = PyDict::new(py);
             for (k, v) in
                 term_names
                     .try_iter()?
                     .zip([t.orientation, t.miss, t.tagged, t.lose, t.tag, t.win])
             {
-                term_d_.set_item(k?, v)?;
+                terms_d.set_item(k?, v)?;
             }
-            info.set_item(intern!(py, "reward_terms"), term_d_)?;
+            info.set_item(intern!(py, "reward_terms"), terms_d)?;
             let alive = env.bodies()[d].alive;
             info.set_item(intern!(py, "alive"), alive)?;
             info.set_item(

@@ -215,18 +215,7 @@ pub fn train_one(
     let children: Mutex<Vec<u32>> = Mutex::new(Vec::new());
     let finished = AtomicBool::new(false);
     std::thread::scope(|s| {
-        s.spawn(|| {
-            let mut signalled = false;
-            while !finished.load(Ordering::SeqCst) {
-                if stop.load(Ordering::SeqCst) && !signalled {
-                    for &pid in children.lock().unwrap_or_else(|e| e.into_inner()).iter() {
-                        terminate(pid);
-                        signalled = true;
-                    }
-                }
-                std::thread::sleep(std::time::Duration::from_millis(100));
-            }
-        });
+        s.spawn(|| forward_stop(stop, &children, || !finished.load(Ordering::SeqCst)));
         let result = run_job(&exe, runs, &job, threads, &children);
         finished.store(true, Ordering::SeqCst);
         result
@@ -294,26 +283,29 @@ pub fn train_all(req: &TrainPlan, stop: &AtomicBool) -> Result<(usize, usize)> {
                 working.fetch_sub(1, Ordering::SeqCst);
             });
         }
-        // Forwards a stop to every running child once, a child that a worker started just as
-        // the stop came included; ends when every worker has.
-        s.spawn(|| {
-            let mut signalled: Vec<u32> = Vec::new();
-            while working.load(Ordering::SeqCst) > 0 {
-                if stop.load(Ordering::SeqCst) {
-                    for &pid in children.lock().unwrap_or_else(|e| e.into_inner()).iter() {
-                        if !signalled.contains(&pid) {
-                            terminate(pid);
-                            signalled.push(pid);
-                        }
-                    }
-                }
-                std::thread::sleep(std::time::Duration::from_millis(100));
-            }
-        });
+        // Ends when every worker has.
+        s.spawn(|| forward_stop(stop, &children, || working.load(Ordering::SeqCst) > 0));
     });
     let _ = std::fs::remove_file(&pid_file);
     let failed = failed.into_inner().unwrap_or_default();
     Ok((ran.into_inner().unwrap_or(0), failed.len()))
+}
+
+/// While `running()`, forwards a stop to every child in `children` once, a child started just as
+/// the stop came included.
+fn forward_stop(stop: &AtomicBool, children: &Mutex<Vec<u32>>, running: impl Fn() -> bool) {
+    let mut signalled: Vec<u32> = Vec::new();
+    while running() {
+        if stop.load(Ordering::SeqCst) {
+            for &pid in children.lock().unwrap_or_else(|e| e.into_inner()).iter() {
+                if !signalled.contains(&pid) {
+                    terminate(pid);
+                    signalled.push(pid);
+                }
+            }
+        }
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
 }
 
 /// Sends SIGTERM to process `pid` (an `intervene train` child, which saves and exits on it).

@@ -45,7 +45,7 @@ from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 from ray.rllib.core.rl_module.torch import TorchRLModule
 
 from .torch_model import ConceptPolicy
-from .train_mappo import concept_loss, discrete_nodes, model_config
+from .train_mappo import concept_loss, discrete_error, discrete_nodes, model_config
 
 __all__ = [
     "CONCEPTS",
@@ -166,23 +166,9 @@ class ConceptPPOTorchLearner(PPOTorchLearner):
         discrete = module.discrete.to(pred.device)
         concept = concept_loss(pred, oracle, valid, discrete, mc.get("focal_gamma", 2.0))
         with torch.no_grad():
-            error = _discrete_error(pred, oracle, valid, module.net.model_config, module.net.schema)
+            error = discrete_error(pred, oracle, valid, module.net.schema)
         self.metrics.log_dict({"concept_loss": concept, "discrete_concept_error": error}, key=module_id, window=1)
         return total + mc.get("concept_coef", 10.0) * concept
-
-
-def _discrete_error(pred, oracle, valid, _model, schema) -> torch.Tensor:
-    """1 - accuracy of the discrete groups, over the groups that carry a true value."""
-    miss = torch.zeros(())
-    n = 0
-    for g in schema["groups"]:
-        if g["kind"] != "discrete":
-            continue
-        s = slice(g["offset"], g["offset"] + g["len"])
-        ok = valid[:, g["offset"]] != 0
-        miss = miss + (pred[ok, s].argmax(1) != oracle[ok, s].argmax(1)).sum()
-        n += int(ok.sum())
-    return miss / max(n, 1)
 
 
 def concept_module_spec(observation_space, action_space, variant: str, teams: str, max_seq_len: int = 50,

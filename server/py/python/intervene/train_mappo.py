@@ -176,6 +176,20 @@ def discrete_nodes(schema: dict) -> torch.Tensor:
     return discrete
 
 
+def discrete_error(pred, oracle, valid, schema: dict) -> float:
+    """1 - accuracy of the discrete groups, over the groups that carry a true value; ``pred``,
+    ``oracle`` and ``valid`` are ``[rows, j]`` in ``schema``'s layout (numpy arrays or tensors)."""
+    miss = n = 0
+    for g in schema["groups"]:
+        if g["kind"] != "discrete":
+            continue
+        s = slice(g["offset"], g["offset"] + g["len"])
+        ok = valid[:, g["offset"]] != 0
+        miss += int((pred[ok, s].argmax(1) != oracle[ok, s].argmax(1)).sum())
+        n += int(ok.sum())
+    return miss / max(n, 1)
+
+
 def concept_loss(pred, oracle, valid, discrete, gamma):
     """Focal on discrete nodes, squared error on continuous ones, summed over valid nodes,
     averaged over rows (``intervene_policy::loss::concept_loss``)."""
@@ -278,7 +292,7 @@ class Trainer:
                 if j:
                     buf["oracle"][:, t] = b.concepts[:, self.full_index]
                     buf["valid"][:, t] = b.concept_masks[:, self.full_index]
-                    errors.append(self._discrete_error(out["concepts"].numpy(), buf["oracle"][:, t], buf["valid"][:, t]))
+                    errors.append(discrete_error(out["concepts"].numpy(), buf["oracle"][:, t], buf["valid"][:, t], self.config["schema"]))
                 env.step_arrays(actions.numpy())
                 buf["rewards"][:, t] = b.rewards
                 done_rows = np.repeat(b.dones, nd).astype(np.float32)
@@ -287,18 +301,6 @@ class Trainer:
                 ended += int(b.dones.sum())
                 wins += int(np.isin(b.outcomes[b.dones], WINS).sum())
         return buf, init, last, ended, wins, float(np.mean(errors)) if errors else None
-
-    def _discrete_error(self, pred, oracle, valid):
-        """1 - accuracy of the discrete groups, over groups with a true value."""
-        miss = n = 0
-        for g in self.config["schema"]["groups"]:
-            if g["kind"] != "discrete":
-                continue
-            s = slice(g["offset"], g["offset"] + g["len"])
-            ok = valid[:, g["offset"]] != 0
-            miss += int((pred[ok, s].argmax(1) != oracle[ok, s].argmax(1)).sum())
-            n += int(ok.sum())
-        return miss / max(n, 1)
 
     def update(self, buf, init, last):
         a, model = self.args, self.model
