@@ -883,6 +883,153 @@ fn study_writes_table1_and_figure3_from_runs_over_seeds() {
     assert!(stderr(&o).contains("holds no runs"), "{}", stderr(&o));
 }
 
+/// Every file of `dir`, by name, with its bytes.
+fn files_of(dir: &std::path::Path) -> std::collections::BTreeMap<String, Vec<u8>> {
+    std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| {
+            let e = e.unwrap();
+            (
+                e.file_name().to_string_lossy().into_owned(),
+                std::fs::read(e.path()).unwrap(),
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn study_from_its_cache_writes_the_same_tables_and_plays_only_what_is_new() {
+    let root = scratch("study-cache-runs");
+    let cache = scratch("study-cache");
+    for dir in [&root, &cache] {
+        let _ = std::fs::remove_dir_all(dir);
+    }
+    let repo = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..");
+    // Two hard 2v2 seeds and a soft one: Table 1, Figure 4's 2v2 arms, the budget and blame.
+    study_run(&root, "hard", 1);
+    let run = study_copy(&root, "2v2", "hard", 2, "assets/study/2v2/hard/seed-2/best");
+    std::fs::copy(
+        repo.join("assets/study/2v2/hard/seed-2/metrics.jsonl"),
+        run.join("metrics.jsonl"),
+    )
+    .unwrap();
+    study_run(&root, "soft", 1);
+    // One output folder for every study, so that summary.md (which names it) can match.
+    let out = scratch("study-cache-out");
+    let study = |label: &str, cached: bool| {
+        eprintln!("{label}");
+        let _ = std::fs::remove_dir_all(&out);
+        let mut args = vec![
+            "study".to_string(),
+            "--runs".into(),
+            root.to_str().unwrap().into(),
+            "--out".into(),
+            out.to_str().unwrap().into(),
+            "-n".into(),
+            "4".into(),
+        ];
+        if cached {
+            args.extend(["--cache".into(), cache.to_str().unwrap().into()]);
+        }
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        let o = intervene(&args);
+        assert!(o.status.success(), "{}", stderr(&o));
+        (files_of(&out), stdout(&o), stderr(&o))
+    };
+    let reuse_line = |text: &str| {
+        text.lines()
+            .find(|l| l.starts_with("study: evaluation cache "))
+            .unwrap_or_else(|| panic!("no cache line:\n{text}"))
+            .to_string()
+    };
+    let counts = |line: &str| {
+        // "...: R of T evaluations reused, P played"
+        let words: Vec<&str> = line.rsplit(": ").next().unwrap().split(' ').collect();
+        let n = |i: usize| words[i].trim_end_matches(',').parse::<u64>().unwrap();
+        (n(0), n(2), n(5))
+    };
+    let (plain, out, _) = study("study-cache-plain", false);
+    assert!(!out.contains("evaluation cache"), "{out}");
+    let (first, out, _) = study("study-cache-first", true);
+    // Within one study some evaluations repeat (the budget's calibration is one per checkpoint
+    // and profile, for every pick), and the cache plays them once.
+    let (reused, total, played) = counts(&reuse_line(&out));
+    assert!(
+        reused < total / 4 && played + reused == total && total > 20,
+        "{out}"
+    );
+    let (second, out, _) = study("study-cache-second", true);
+    assert_eq!(counts(&reuse_line(&out)), (total, total, 0), "{out}");
+    // Written from the cache, every table, JSON and figure is byte for byte the uncached one.
+    assert_eq!(
+        plain.keys().collect::<Vec<_>>(),
+        second.keys().collect::<Vec<_>>()
+    );
+    for (name, bytes) in &plain {
+        assert!(&first[name] == bytes, "{name} differs with a fresh cache");
+        assert!(
+            &second[name] == bytes,
+            "{name} differs when read from the cache"
+        );
+    }
+
+    // One more seed: only its evaluations are played, and the tables match an uncached study.
+    let run = study_copy(&root, "2v2", "hard", 3, "assets/study/2v2/hard/seed-3/best");
+    std::fs::copy(
+        repo.join("assets/study/2v2/hard/seed-3/metrics.jsonl"),
+        run.join("metrics.jsonl"),
+    )
+    .unwrap();
+    let (grown, out, _) = study("study-cache-grown", true);
+    let (reused, total_grown, played) = counts(&reuse_line(&out));
+    assert!(
+        reused >= total && played > 0 && played <= total_grown - total,
+        "{out}"
+    );
+    // A damaged entry is said and evaluated again; nothing else changes.
+    let entries: Vec<PathBuf> =
+        std::fs::read_dir(cache.read_dir().unwrap().next().unwrap().unwrap().path())
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .collect();
+    std::fs::write(&entries[0], b"not an entry").unwrap();
+    let (repaired, out, err) = study("study-cache-repaired", true);
+    assert!(err.contains("is damaged"), "{err}");
+    assert_eq!(counts(&reuse_line(&out)).2, 1, "{out}");
+    let (fresh, _, _) = study("study-cache-fresh", false);
+    for (name, bytes) in &fresh {
+        assert!(
+            &grown[name] == bytes,
+            "{name}: the grown study differs from an uncached one"
+        );
+        assert!(
+            &repaired[name] == bytes,
+            "{name}: the repaired study differs"
+        );
+    }
+
+    // A cache that cannot be made is refused before anything is evaluated.
+    let blocked = scratch("study-cache-blocked");
+    std::fs::write(&blocked, "a file").unwrap();
+    let o = intervene(&[
+        "study",
+        "--runs",
+        root.to_str().unwrap(),
+        "--out",
+        scratch("study-cache-refused").to_str().unwrap(),
+        "-n",
+        "4",
+        "--cache",
+        blocked.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("creating the evaluation cache"),
+        "{}",
+        stderr(&o)
+    );
+}
+
 #[test]
 fn study_train_runs_the_plan_resumably_then_writes_the_tables() {
     let root = scratch("study-train-runs");

@@ -118,6 +118,11 @@ struct StudyArgs {
     /// `<!-- intervene study: begin -->` and `<!-- intervene study: end -->`) with summary.md.
     #[arg(long)]
     readme: Option<PathBuf>,
+    /// Keep every evaluation's result in this folder and reuse it the next time (same checkpoint,
+    /// same evaluation, same program), so that a study over runs it has seen plays only what is
+    /// new.
+    #[arg(long, value_name = "DIR")]
+    cache: Option<PathBuf>,
 }
 
 #[derive(Args, Debug)]
@@ -424,6 +429,7 @@ fn main() -> Result<()> {
                 device,
                 readme: a.readme,
                 ship: a.ship,
+                cache: a.cache,
             })
         }
         Command::StudyTask(a) => {

@@ -1,16 +1,14 @@
 //! Table 3 (paper Section 6): the concept ablations (`table3-concepts.md`), the intervention
 //! ablation (`table3-interventions.md`), and the observation-frame ablation (`frame.md`).
 
+use crate::cache::{load_checkpoint, EvalCache};
 use crate::evaluate::{eval_spec, Row};
 use crate::format::{mean_std, p_cell, plural, rate_spread};
 use crate::runs::{teams_order, Run, CONCEPT_ABLATIONS, FRAME_ABLATIONS};
 use crate::StudyRequest;
 use anyhow::{Context, Result};
-use intervene_policy::load_policy;
 use intervene_sim::{Concept, GameConfig};
 use intervene_stats::seeds;
-use intervene_train::evaluate;
-use intervene_train::RunDir;
 use std::collections::BTreeMap;
 use std::fmt::Write;
 use std::path::Path;
@@ -150,6 +148,7 @@ pub(crate) fn intervention_subsets() -> Vec<(&'static str, Vec<Concept>)> {
 /// plain and intervened arms of the same runs and episodes, not evaluated again.
 pub(crate) fn write_intervention_ablation(
     req: &StudyRequest,
+    cache: &EvalCache,
     rows: &[Row],
     runs: &[Run],
 ) -> Result<()> {
@@ -182,11 +181,10 @@ pub(crate) fn write_intervention_ablation(
             let mut rates: Vec<Vec<f64>> = vec![row.seeds.iter().map(|s| s.win_rate).collect()];
             rates.extend(std::iter::repeat_with(Vec::new).take(subsets.len()));
             for run in &seeds {
-                let dir = RunDir::new(&run.dir).policy_dir()?;
-                let policy = load_policy(&dir, &req.device)?;
+                let checkpoint = load_checkpoint(run, &req.device)?;
                 for (i, (_, concepts)) in subsets.iter().enumerate() {
-                    let spec = eval_spec(req, &game, &policy.config, concepts.clone());
-                    rates[i + 1].push(evaluate(&policy, &spec, &req.device)?.win_rate.rate);
+                    let spec = eval_spec(req, &game, &checkpoint.policy.config, concepts.clone());
+                    rates[i + 1].push(cache.evaluate(&checkpoint, &spec, &req.device)?.win_rate);
                 }
             }
             rates.push(

@@ -11,16 +11,15 @@
 //! unit. A seed that lost no episode has no fraction and is left out of its cell (the table says
 //! how many seeds each cell rests on).
 
+use crate::cache::{load_checkpoint, EvalCache};
 use crate::runs::Run;
 use crate::StudyRequest;
 use anyhow::{Context, Result};
 use intervene_blame::Summary;
-use intervene_policy::load_policy;
 use intervene_sim::rng::derive_seed;
 use intervene_sim::{Concept, Env, GameConfig, Named, StrategyChoice};
 use intervene_stats::seeds::{self, Estimate};
-use intervene_train::RunDir;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::fmt::Write;
 
@@ -69,9 +68,23 @@ fn cell(values: &[Option<f64>], seed: u64) -> String {
     }
 }
 
+/// What the table reads from one seed's blamed episodes on one profile (the figures of its
+/// `intervene_blame::Summary`; cached as a whole).
+#[derive(Serialize, Deserialize)]
+struct SeedBlame {
+    lost: usize,
+    rescued: Option<f64>,
+    by_concept: BTreeMap<Concept, Option<f64>>,
+    pair_rescued: Option<f64>,
+}
+
 /// Blames every seed of hard 2v2, 3v3 and 5v5 on `sim` and `real`, and writes `blame.md` and
 /// `blame.json`. Does nothing where there are no such runs.
-pub fn write_blame_table(req: &StudyRequest, runs: &[Run]) -> Result<Vec<BlameCell>> {
+pub fn write_blame_table(
+    req: &StudyRequest,
+    cache: &EvalCache,
+    runs: &[Run],
+) -> Result<Vec<BlameCell>> {
     let episodes = req.episodes.min(BLAME_EPISODES);
     let episode_seeds: Vec<u64> = (0..episodes).map(|k| derive_seed(req.seed, k)).collect();
     let mut cells = Vec::new();
@@ -83,11 +96,10 @@ pub fn write_blame_table(req: &StudyRequest, runs: &[Run]) -> Result<Vec<BlameCe
         if hard.is_empty() {
             continue;
         }
-        let mut policies = Vec::new();
-        for r in &hard {
-            let dir = RunDir::new(&r.dir).policy_dir()?;
-            policies.push((r.seed, load_policy(&dir, &req.device)?));
-        }
+        let checkpoints = hard
+            .iter()
+            .map(|r| load_checkpoint(r, &req.device))
+            .collect::<Result<Vec<_>>>()?;
         for profile in ["sim", "real"] {
             let mut c = BlameCell {
                 model: format!("hard {teams}"),
@@ -99,33 +111,50 @@ pub fn write_blame_table(req: &StudyRequest, runs: &[Run]) -> Result<Vec<BlameCe
                 by_concept: BTreeMap::new(),
                 pair_rescued: Vec::new(),
             };
-            for (seed, policy) in &policies {
-                let game = Env::new(
-                    GameConfig::profile(profile)?.with_frame(policy.config.observation_frame),
-                    policy.config.teams(),
-                    StrategyChoice::Sampled,
-                )?;
-                let reports = intervene_blame::blame_episodes(
-                    policy,
-                    &game,
-                    &episode_seeds,
-                    &req.device,
-                    |_| {},
-                )
-                .with_context(|| format!("blaming hard {teams} seed {seed}"))?;
-                let concepts = &policy.config.concepts;
-                let s = Summary::new(&reports, concepts, policy.config.teams().defenders);
-                let rate = |p: &intervene_stats::Proportion| (p.trials > 0).then_some(p.rate);
-                c.seeds.push(*seed);
-                c.lost.push(s.lost);
-                c.rescued.push(rate(&s.rescued));
-                for concept in concepts {
+            for checkpoint in &checkpoints {
+                let (seed, policy) = (checkpoint.seed, &checkpoint.policy);
+                let rules =
+                    GameConfig::profile(profile)?.with_frame(policy.config.observation_frame);
+                let params = format!("game {rules:?}\nepisode seeds {episode_seeds:?}");
+                let blamed =
+                    cache.memo("blame", checkpoint.digest, &params, &req.device, || {
+                        let game = Env::new(
+                            rules.clone(),
+                            policy.config.teams(),
+                            StrategyChoice::Sampled,
+                        )?;
+                        let reports = intervene_blame::blame_episodes(
+                            policy,
+                            &game,
+                            &episode_seeds,
+                            &req.device,
+                            |_| {},
+                        )
+                        .with_context(|| format!("blaming hard {teams} seed {seed}"))?;
+                        let concepts = &policy.config.concepts;
+                        let s = Summary::new(&reports, concepts, policy.config.teams().defenders);
+                        let rate =
+                            |p: &intervene_stats::Proportion| (p.trials > 0).then_some(p.rate);
+                        Ok(SeedBlame {
+                            lost: s.lost,
+                            rescued: rate(&s.rescued),
+                            by_concept: concepts
+                                .iter()
+                                .map(|c| (*c, s.by_concept.get(c).and_then(rate)))
+                                .collect(),
+                            pair_rescued: rate(&s.pair_rescued),
+                        })
+                    })?;
+                c.seeds.push(seed);
+                c.lost.push(blamed.lost);
+                c.rescued.push(blamed.rescued);
+                for concept in &policy.config.concepts {
                     c.by_concept
                         .entry(*concept)
                         .or_default()
-                        .push(s.by_concept.get(concept).and_then(rate));
+                        .push(blamed.by_concept.get(concept).copied().flatten());
                 }
-                c.pair_rescued.push(rate(&s.pair_rescued));
+                c.pair_rescued.push(blamed.pair_rescued);
             }
             println!(
                 "study: blame hard {teams} on {profile}: {} seeds, {} lost episodes",

@@ -1,22 +1,22 @@
 //! The intervention-budget curves (beyond the paper; `budget.md`, `budget.json`, `budget.svg` /
 //! `.png`): the corrective oracle on at most k concept groups per defender and step, picked by the
-//! model's uncertainty or at random, on every seed of each model; see [`crate::effects`].
+//! model's uncertainty, at random or by the suggestion rule, on every seed of each model; see
+//! [`crate::effects`].
 //!
-//! Both picks play the same episodes on the same checkpoint, so uncertainty against random is
-//! compared paired by seed: per seed, the mean over the budgets strictly between none and all
-//! (where the two picks can differ) of the uncertainty-picked win rate minus the random-picked
-//! one.
+//! Every pick plays the same episodes on the same checkpoint, so two picks are compared paired by
+//! seed: per seed, the mean over the budgets strictly between none and all (where the picks can
+//! differ) of one pick's win rate minus the other's.
 
+use crate::cache::{Checkpoint, EvalCache};
 use crate::format::{p_cell, plural};
 use crate::verdict::{self, Claim};
 use anyhow::Result;
 use burn::tensor::Device;
 use intervene_plot::{write_figure, Chart, Series};
 use intervene_policy::agent::{Budget, BudgetPick};
-use intervene_policy::ConceptPolicy;
 use intervene_sim::GameConfig;
 use intervene_stats::seeds;
-use intervene_train::{evaluate, EvalSpec};
+use intervene_train::EvalSpec;
 use serde::Serialize;
 use std::fmt::Write;
 use std::path::Path;
@@ -39,7 +39,8 @@ pub struct BudgetCurve {
 /// The budget curves of `models` (name, and each seed's checkpoint), on `sim` and `real`; returns
 /// the uncertainty-against-random comparisons, decided with Holm's correction among themselves.
 pub fn budget_curves(
-    models: &[(String, Vec<(u64, ConceptPolicy)>)],
+    cache: &EvalCache,
+    models: &[(String, Vec<Checkpoint>)],
     out: &Path,
     episodes: u64,
     seed: u64,
@@ -52,7 +53,7 @@ pub fn budget_curves(
         let game = GameConfig::profile(profile)?;
         let mut series = Vec::new();
         for (name, checkpoints) in models {
-            let seeds_of: Vec<u64> = checkpoints.iter().map(|c| c.0).collect();
+            let seeds_of: Vec<u64> = checkpoints.iter().map(|c| c.seed).collect();
             for pick in [
                 BudgetPick::Uncertainty,
                 BudgetPick::Random,
@@ -64,7 +65,8 @@ pub fn budget_curves(
                     BudgetPick::Suggestion => "suggestion",
                 };
                 let mut win_rate: Vec<Vec<f64>> = Vec::new();
-                for (_, policy) in checkpoints {
+                for checkpoint in checkpoints {
+                    let policy = &checkpoint.policy;
                     let spec = |budget: Option<Budget>, episodes, seed| EvalSpec {
                         oracle: policy.config.concepts.clone(),
                         budget,
@@ -78,7 +80,7 @@ pub fn budget_curves(
                     // Calibration: the plain model's miss rates (no oracle).
                     let mut calib = spec(None, 200, calibration_seed);
                     calib.oracle = Vec::new();
-                    let miss = evaluate(policy, &calib, device)?.miss_rates;
+                    let miss = cache.evaluate(checkpoint, &calib, device)?.miss_rates;
                     let groups = policy.schema().groups.len();
                     for k in 0..=groups {
                         let b = Budget {
@@ -86,11 +88,12 @@ pub fn budget_curves(
                             pick,
                             continuous_miss: miss.clone(),
                         };
-                        let r = evaluate(policy, &spec(Some(b), episodes, seed), device)?;
+                        let r =
+                            cache.evaluate(checkpoint, &spec(Some(b), episodes, seed), device)?;
                         if win_rate.len() <= k {
                             win_rate.resize(k + 1, Vec::new());
                         }
-                        win_rate[k].push(r.win_rate.rate);
+                        win_rate[k].push(r.win_rate);
                     }
                 }
                 let points: Vec<(f64, f64)> = win_rate

@@ -1,15 +1,14 @@
 //! The study's evaluations: every run on `sim` and `real`, plain and with the corrective oracle,
 //! one [`Row`] per team size, profile and model.
 
+use crate::cache::{load_checkpoint, EvalCache};
 use crate::format::mean_std;
 use crate::runs::{Run, CONCEPT_ABLATIONS, FRAME_ABLATIONS, VARIANTS};
 use crate::StudyRequest;
 use anyhow::Result;
-use intervene_policy::load_policy;
 use intervene_sim::{Concept, GameConfig};
 use intervene_stats::paired_arms;
-use intervene_train::RunDir;
-use intervene_train::{evaluate, EvalSpec};
+use intervene_train::EvalSpec;
 use serde::Serialize;
 use std::collections::BTreeMap;
 
@@ -71,7 +70,7 @@ pub(crate) fn eval_spec(
 
 /// Evaluates every run of Table 1's models and of the ablations on `sim` and `real`: one row per
 /// team size, profile and model, its seeds in order.
-pub fn evaluate_rows(req: &StudyRequest, runs: &[Run]) -> Result<Vec<Row>> {
+pub fn evaluate_rows(req: &StudyRequest, cache: &EvalCache, runs: &[Run]) -> Result<Vec<Row>> {
     let mut rows: Vec<Row> = Vec::new();
     for profile in ["sim", "real"] {
         let game = GameConfig::profile(profile)?;
@@ -92,24 +91,19 @@ pub fn evaluate_rows(req: &StudyRequest, runs: &[Run]) -> Result<Vec<Row>> {
         for ((teams, variant), seeds) in groups {
             let mut results = Vec::new();
             for run in seeds {
-                let dir = RunDir::new(&run.dir).policy_dir()?;
-                let policy = load_policy(&dir, &req.device)?;
-                let model = policy.config.clone();
+                let checkpoint = load_checkpoint(run, &req.device)?;
+                let model = checkpoint.policy.config.clone();
                 let spec = |oracle: Vec<Concept>| eval_spec(req, &game, &model, oracle);
-                let plain = evaluate(&policy, &spec(Vec::new()), &req.device)?;
+                let plain = cache.evaluate(&checkpoint, &spec(Vec::new()), &req.device)?;
                 let intervened = if model.concepts.is_empty() {
                     None
                 } else {
-                    Some(evaluate(
-                        &policy,
-                        &spec(model.concepts.clone()),
-                        &req.device,
-                    )?)
+                    Some(cache.evaluate(&checkpoint, &spec(model.concepts.clone()), &req.device)?)
                 };
                 results.push(SeedResult {
                     seed: run.seed,
-                    win_rate: plain.win_rate.rate,
-                    intervened_win_rate: intervened.as_ref().map(|r| r.win_rate.rate),
+                    win_rate: plain.win_rate,
+                    intervened_win_rate: intervened.as_ref().map(|r| r.win_rate),
                     concept_errors: plain.concept_errors.clone(),
                     mcnemar_p: intervened
                         .as_ref()

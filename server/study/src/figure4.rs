@@ -6,13 +6,13 @@
 //! arm (the mean over its episodes); the claims compare arms paired by seed, and the intervals
 //! are over seeds. No figure rests on one chosen seed.
 
+use crate::cache::{Checkpoint, EvalCache};
 use crate::effects::{play, Tally};
 use crate::format::plural;
 use crate::verdict::Claim;
 use anyhow::{Context, Result};
 use burn::tensor::Device;
 use intervene_plot::{write_figure, Chart, Series};
-use intervene_policy::ConceptPolicy;
 use intervene_sim::{ConceptValue, GameConfig, Named, Strategy};
 use intervene_stats::seeds::{self, Estimate};
 use serde::Serialize;
@@ -91,7 +91,8 @@ fn write_row(md: &mut String, a: &ArmFigures, signed: bool) {
 
 /// Plays every arm on every seed; `forced` per arm.
 fn arms_by_seed(
-    models: &[(u64, ConceptPolicy)],
+    cache: &EvalCache,
+    models: &[Checkpoint],
     arms: &[(String, Vec<(ConceptValue, Option<usize>)>)],
     episodes: u64,
     seed: u64,
@@ -102,7 +103,7 @@ fn arms_by_seed(
         .map(|(_, forced)| {
             models
                 .iter()
-                .map(|(_, policy)| play(policy, &sim, forced, episodes, seed, device))
+                .map(|m| play(cache, m, &sim, forced, episodes, seed, device))
                 .collect()
         })
         .collect()
@@ -110,8 +111,9 @@ fn arms_by_seed(
 
 /// Figure 4 over the seeds of hard 2v2 and hard 3v3 (either may be empty), into `out`.
 pub fn figure4(
-    hard_2v2: &[(u64, ConceptPolicy)],
-    hard_3v3: &[(u64, ConceptPolicy)],
+    cache: &EvalCache,
+    hard_2v2: &[Checkpoint],
+    hard_3v3: &[Checkpoint],
     out: &Path,
     episodes: u64,
     seed: u64,
@@ -126,7 +128,7 @@ pub fn figure4(
         "# Figure 4: behavioural effects of interventions, over seeds\n\nEvery defender forced at every step; `sim`; sampled actions; {episodes} episodes per seed and arm, episode seeds from {seed}, the same episodes for every arm. Each seed's figure is the mean over its checkpoint's episodes; the tables give the mean over seeds with its 95% bootstrap interval, and each seed's figure (`fig4.json`). The claims compare arms paired by seed (`claims.md`).\n\n"
     );
     if !hard_3v3.is_empty() {
-        let seeds: Vec<u64> = hard_3v3.iter().map(|m| m.0).collect();
+        let seeds: Vec<u64> = hard_3v3.iter().map(|m| m.seed).collect();
         let mut arms = vec![("not forced".to_string(), Vec::new())];
         for &s in Strategy::all() {
             arms.push((
@@ -134,7 +136,7 @@ pub fn figure4(
                 vec![(ConceptValue::Strategy(s), None)],
             ));
         }
-        let tallies = arms_by_seed(hard_3v3, &arms, episodes, seed, device)?;
+        let tallies = arms_by_seed(cache, hard_3v3, &arms, episodes, seed, device)?;
         let _ = writeln!(
             md,
             "## Strategy forced (hard 3v3, {} {})\n\nThe defenders' mean x position (the fort is at x = 0; left is negative): per seed, each episode's mean over its steps and alive defenders, then the mean over episodes. `fig4-strategy.svg` shows it per step: the mean over seeds of each seed's per-step mean (over its episodes still running, while at least {MIN_RUNNING} are), with a band of ±1.96 standard errors over seeds.\n\n| Strategy | mean defender x over seeds [95% CI] | per seed |\n|---|---|---|",
@@ -203,8 +205,8 @@ pub fn figure4(
         }
     }
     if !hard_2v2.is_empty() {
-        let seeds: Vec<u64> = hard_2v2.iter().map(|m| m.0).collect();
-        let n_opp = hard_2v2[0].1.config.n_opponents;
+        let seeds: Vec<u64> = hard_2v2.iter().map(|m| m.seed).collect();
+        let n_opp = hard_2v2[0].policy.config.n_opponents;
         let n = format!("{} {}", seeds.len(), plural(seeds.len(), "seed"));
         let range_arms: Vec<(String, Vec<(ConceptValue, Option<usize>)>)> = [
             ("not forced", None),
@@ -223,7 +225,7 @@ pub fn figure4(
             (label.to_string(), forced)
         })
         .collect();
-        let tallies = arms_by_seed(hard_2v2, &range_arms, episodes, seed, device)?;
+        let tallies = arms_by_seed(cache, hard_2v2, &range_arms, episodes, seed, device)?;
         let _ = writeln!(
             md,
             "## Range forced (hard 2v2, {n})\n\nP(tag): per seed, the mean over episodes of each episode's mean probability of the tag action over alive defender steps.\n\n| Range (every opponent) | P(tag) over seeds [95% CI] | per seed |\n|---|---|---|"
@@ -259,7 +261,7 @@ pub fn figure4(
             )
         })
         .collect();
-        let tallies = arms_by_seed(hard_2v2, &target_arms, episodes, seed, device)?;
+        let tallies = arms_by_seed(cache, hard_2v2, &target_arms, episodes, seed, device)?;
         let _ = writeln!(
             md,
             "\n## Target forced (hard 2v2, {n})\n\nBoth defenders forced onto the same opponent; the win rate per seed.\n\n| Target (both defenders) | win rate over seeds [95% CI] | per seed |\n|---|---|---|"

@@ -25,11 +25,13 @@
 pub mod ablations;
 pub mod blame_table;
 pub mod budget;
+pub mod cache;
 pub mod claims;
 pub mod effects;
 pub mod evaluate;
 pub mod figure3;
 pub mod figure4;
+mod fnv;
 pub mod format;
 pub mod plan;
 pub mod ray;
@@ -61,6 +63,8 @@ pub struct StudyRequest {
     pub readme: Option<PathBuf>,
     /// Where `--ship` copies the best seed of every Table 1 model, before the tables.
     pub ship: Option<PathBuf>,
+    /// The evaluation cache's folder (`--cache`; [`cache`]), or none.
+    pub cache: Option<PathBuf>,
 }
 
 /// Runs `intervene study`: discovers the runs, evaluates them, and writes every table and figure
@@ -72,15 +76,19 @@ pub fn study(req: StudyRequest) -> Result<()> {
             .with_context(|| format!("reading {}", readme.display()))?;
         report::marked_section(&text, readme)?;
     }
+    let cache = match &req.cache {
+        Some(dir) => cache::EvalCache::at(dir)?,
+        None => cache::EvalCache::off(),
+    };
     let runs::Discovered { runs, training } = runs::discover(&req.runs)?;
-    let choices = ship::SeedChoices::new(&runs, req.episodes, &req.device);
+    let choices = ship::SeedChoices::new(&runs, req.episodes, &req.device, &cache);
     if let Some(dir) = &req.ship {
         for line in ship::ship_best(&choices, dir)? {
             println!("study: shipped {line}");
         }
     }
     std::fs::create_dir_all(&req.out).with_context(|| format!("creating {}", req.out.display()))?;
-    let rows = evaluate::evaluate_rows(&req, &runs)?;
+    let rows = evaluate::evaluate_rows(&req, &cache, &runs)?;
     let (table_rows, ablation_rows): (Vec<evaluate::Row>, Vec<evaluate::Row>) = rows
         .into_iter()
         .partition(|r| runs::VARIANTS.contains(&r.variant.as_str()));
@@ -88,9 +96,9 @@ pub fn study(req: StudyRequest) -> Result<()> {
     ablations::write_concept_ablation(&req, &table_rows, &ablation_rows)?;
     ablations::write_frame_ablation(&req, &table_rows, &ablation_rows)?;
     let learning = figure3::write_figure3(&req, &runs)?;
-    ablations::write_intervention_ablation(&req, &table_rows, &runs)?;
-    let effects = effects::write_effects(&req, &runs)?;
-    blame_table::write_blame_table(&req, &runs)?;
+    ablations::write_intervention_ablation(&req, &cache, &table_rows, &runs)?;
+    let effects = effects::write_effects(&req, &cache, &runs)?;
+    blame_table::write_blame_table(&req, &cache, &runs)?;
     let mut claims = claims::build(claims::ClaimInputs {
         rows: &table_rows,
         ablations: &ablation_rows,
@@ -103,6 +111,9 @@ pub fn study(req: StudyRequest) -> Result<()> {
     if let Some(readme) = &req.readme {
         report::replace_marked_section(readme, &summary)?;
         println!("study: results section of {} rewritten", readme.display());
+    }
+    if let Some(line) = cache.summary() {
+        println!("{line}");
     }
     println!("study: tables and figures in {}", req.out.display());
     Ok(())

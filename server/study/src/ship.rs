@@ -1,10 +1,10 @@
 //! The choice of a model's best seed (`SEED_CHOICE_SEED`), and `--ship`: copying it into the
 //! shipped models with its provenance.
 
+use crate::cache::{load_checkpoint, EvalCache};
 use crate::runs::{Run, VARIANTS};
 use anyhow::{Context, Result};
 use burn::tensor::Device;
-use intervene_policy::load_policy;
 use intervene_sim::GameConfig;
 use intervene_train::RunDir;
 use std::collections::BTreeMap;
@@ -18,8 +18,7 @@ pub(crate) fn selection_score(run: &Run) -> Result<Option<f64>> {
         .map(|s| s.report.win_rate.rate))
 }
 
-/// Seed family of the choice between a model's seeds (`--ship`, and the seeds Figure 4 and the
-/// budget curves use): neither training's, the runs' own selection's (`SELECTION_SEED`), the
+/// Seed family of the choice between a model's seeds (`--ship`): neither training's, the runs' own selection's (`SELECTION_SEED`), the
 /// budget calibration's nor the evaluation's (`--seed`).
 pub const SEED_CHOICE_SEED: u64 = 0x5eed_c401;
 
@@ -34,6 +33,7 @@ pub(crate) fn seed_choice(
     variant: &str,
     episodes: u64,
     device: &Device,
+    cache: &EvalCache,
 ) -> Result<BTreeMap<u64, f64>> {
     let candidates: Vec<&Run> = runs
         .iter()
@@ -44,16 +44,16 @@ pub(crate) fn seed_choice(
         return Ok(scores);
     }
     for run in candidates {
-        let dir = RunDir::new(&run.dir).policy_dir()?;
-        let policy = load_policy(&dir, device)?;
+        let checkpoint = load_checkpoint(run, device)?;
+        let config = &checkpoint.policy.config;
         let spec = intervene_train::EvalSpec::new(
-            GameConfig::profile("sim")?.with_frame(policy.config.observation_frame),
-            policy.config.teams(),
+            GameConfig::profile("sim")?.with_frame(config.observation_frame),
+            config.teams(),
             episodes,
             SEED_CHOICE_SEED,
         );
-        let report = intervene_train::evaluate(&policy, &spec, device)?;
-        scores.insert(run.seed, report.win_rate.rate);
+        let report = cache.evaluate(&checkpoint, &spec, device)?;
+        scores.insert(run.seed, report.win_rate);
     }
     Ok(scores)
 }
@@ -76,22 +76,21 @@ pub(crate) fn best_run<'a>(
         })
 }
 
-/// The seed choice ([`seed_choice`]) of each model, computed once on first asking and shared by
-/// `--ship` and Figure 4, which both want the best seed.
+/// The seed choice ([`seed_choice`]) of each model, for `--ship`.
 pub struct SeedChoices<'a> {
     pub runs: &'a [Run],
     pub episodes: u64,
     pub device: &'a Device,
-    pub scores: std::cell::RefCell<BTreeMap<(String, String), BTreeMap<u64, f64>>>,
+    pub cache: &'a EvalCache,
 }
 
 impl<'a> SeedChoices<'a> {
-    pub fn new(runs: &'a [Run], episodes: u64, device: &'a Device) -> Self {
+    pub fn new(runs: &'a [Run], episodes: u64, device: &'a Device, cache: &'a EvalCache) -> Self {
         Self {
             runs,
             episodes,
             device,
-            scores: Default::default(),
+            cache,
         }
     }
 
@@ -101,16 +100,14 @@ impl<'a> SeedChoices<'a> {
         teams: &str,
         variant: &str,
     ) -> Result<Option<(&'a Run, BTreeMap<u64, f64>)>> {
-        let key = (teams.to_string(), variant.to_string());
-        let cached = self.scores.borrow().get(&key).cloned();
-        let scores = match cached {
-            Some(s) => s,
-            None => {
-                let s = seed_choice(self.runs, teams, variant, self.episodes, self.device)?;
-                self.scores.borrow_mut().insert(key, s.clone());
-                s
-            }
-        };
+        let scores = seed_choice(
+            self.runs,
+            teams,
+            variant,
+            self.episodes,
+            self.device,
+            self.cache,
+        )?;
         Ok(
             best_run(self.runs, teams, variant, |r| scores.get(&r.seed).copied())
                 .map(|r| (r, scores)),
