@@ -21,6 +21,9 @@
 //! over `-n` episodes of its own seed family, `SEED_CHOICE_SEED`); no table or figure rests on
 //! that choice. Evaluation episodes take their seeds from `--seed` (default 2027), a family that
 //! training, selection (`SELECTION_SEED`) and the seed choice never use.
+//!
+//! With `--cache DIR` every evaluation (and Figure 4's plays, and the blame) goes through
+//! [`cache::EvalCache`], which keeps its result for the next study over the same checkpoints.
 
 pub mod ablations;
 pub mod blame_table;
