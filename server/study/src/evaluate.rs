@@ -92,8 +92,8 @@ pub fn evaluate_rows(req: &StudyRequest, cache: &EvalCache, runs: &[Run]) -> Res
             let mut results = Vec::new();
             for run in seeds {
                 let checkpoint = load_checkpoint(run, &req.device)?;
-                let model = checkpoint.policy.config.clone();
-                let spec = |oracle: Vec<Concept>| eval_spec(req, &game, &model, oracle);
+                let model = &checkpoint.policy.config;
+                let spec = |oracle: Vec<Concept>| eval_spec(req, &game, model, oracle);
                 let plain = cache.evaluate(&checkpoint, &spec(Vec::new()), &req.device)?;
                 let intervened = if model.concepts.is_empty() {
                     None

@@ -18,8 +18,8 @@ pub(crate) fn selection_score(run: &Run) -> Result<Option<f64>> {
         .map(|s| s.report.win_rate.rate))
 }
 
-/// Seed family of the choice between a model's seeds (`--ship`): neither training's, the runs' own selection's (`SELECTION_SEED`), the
-/// budget calibration's nor the evaluation's (`--seed`).
+/// Seed family of the choice between a model's seeds (`--ship`): neither training's, the runs'
+/// own selection's (`SELECTION_SEED`), the budget calibration's nor the evaluation's (`--seed`).
 pub const SEED_CHOICE_SEED: u64 = 0x5eed_c401;
 
 /// Scores of the seeds of `teams`/`variant` for the choice between them: each finished run's
