@@ -49,6 +49,10 @@ pub struct RerunLog {
     capped: Arc<AtomicBool>,
     /// Frames logged, to look at the file's size every few.
     frames: Arc<AtomicU64>,
+    /// The file's size at the last look, and the most it grew between two looks (about what the
+    /// batcher holds back at most), to tell how close to the cap the logged rows are.
+    checked_size: Arc<AtomicU64>,
+    largest_growth: Arc<AtomicU64>,
 }
 
 /// How often (in frames) a capped recording's file size is looked at.
@@ -64,7 +68,8 @@ impl RerunLog {
     pub fn open(target: &RerunTarget) -> Result<Self> {
         let builder = RecordingStreamBuilder::new(APP_ID);
         let rec = match target {
-            // Nobody watches a file as it grows: chunks of a second's rows each keep it small.
+            // Nobody watches a file as it grows: chunks of a second's rows each keep it small
+            // (a capped file is also flushed at each look at its size once near the cap).
             RerunTarget::Save(path) => builder
                 .batcher_config(ChunkBatcherConfig {
                     flush_tick: std::time::Duration::from_secs(1),
@@ -90,6 +95,8 @@ impl RerunLog {
             cap: None,
             capped: Arc::default(),
             frames: Arc::default(),
+            checked_size: Arc::default(),
+            largest_growth: Arc::default(),
         }
     }
 
@@ -107,7 +114,8 @@ impl RerunLog {
     }
 
     /// Whether to log; looks at the file's size every [`CAP_CHECK_EVERY`] frames and stops for
-    /// good at the cap.
+    /// good where the next [`CAP_CHECK_EVERY`] frames, at the mean size of a frame so far, would
+    /// pass the cap.
     fn open_for_more(&self) -> bool {
         if self.capped() {
             return false;
@@ -115,13 +123,32 @@ impl RerunLog {
         let Some((path, max)) = &self.cap else {
             return true;
         };
-        if self.frames.fetch_add(1, Ordering::Relaxed) % CAP_CHECK_EVERY != 0 {
+        let looked = self.frames.fetch_add(1, Ordering::Relaxed);
+        if looked % CAP_CHECK_EVERY != 0 {
             return true;
         }
-        // What the batcher still holds (a second's worth at most) is not in the file yet: stop a
-        // sixteenth early, so that it still fits.
+        // The batcher holds up to a second of rows that are not in the file yet (at 30 steps a
+        // second, about 380 kB of 5v5 frames), and writes them in one go: the file's largest
+        // growth between two looks bounds what is held back. Far from the cap, room for that twice
+        // (held back, and the next window) and a sixteenth of the cap (the closing note) is
+        // enough; nearer, flush, so that the size is all that was logged, and keep room for one
+        // more window at the mean size of a frame so far. Flushing only near the cap keeps a
+        // recording's chunks a second long (each flush cuts them; 16-frame chunks make a 5v5 step
+        // about 50% larger).
         let size = std::fs::metadata(path).map_or(0, |m| m.len());
-        if size + max / 16 < *max {
+        let grown = size.saturating_sub(self.checked_size.swap(size, Ordering::Relaxed));
+        let largest = self
+            .largest_growth
+            .fetch_max(grown, Ordering::Relaxed)
+            .max(grown);
+        if size + 2 * largest + max / 16 < *max {
+            return true;
+        }
+        let _ = self.rec.flush_blocking();
+        let size = std::fs::metadata(path).map_or(0, |m| m.len());
+        self.checked_size.store(size, Ordering::Relaxed);
+        let window = size / looked.max(1) * CAP_CHECK_EVERY;
+        if size + window.max(max / 16) < *max {
             return true;
         }
         if !self.capped.swap(true, Ordering::Relaxed) {

@@ -200,7 +200,10 @@ async fn a_saved_5v5_episode_stays_small_and_a_capped_recording_stops_valid() {
         "the cap is reached after {steps} steps"
     );
     let size = std::fs::metadata(&capped).unwrap().len();
+    println!("capped recording: {size} bytes after {steps} steps");
     assert!(size <= (1 << 20) + (1 << 18), "{size} bytes for a 1 MB cap");
+    // ... and not long before it: the cap is a limit, not a guess at one.
+    assert!(size >= 1 << 19, "only {size} bytes for a 1 MB cap");
     let listing = verify_and_list(&capped);
     assert!(listing.contains("events"));
     let _ = std::fs::remove_dir_all(&dir);

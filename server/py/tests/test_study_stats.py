@@ -78,10 +78,17 @@ def test_welch_p_and_permutation_p_match_scipy(c):
     assert c["p"] == pytest.approx(stats.ttest_ind(x, y, equal_var=False).pvalue, abs=1e-6)
     # The study's two-sided permutation p: the share of relabellings with |mean difference| at
     # least the observed one's; scipy enumerates every relabelling when n_resamples is infinite.
+    # Win rates are multiples of 1/1000, so many relabellings tie the observed difference exactly;
+    # in floating point a tie can come out a hair below it, and scipy's tolerance (relative, 1e-14
+    # of the statistic) misses such ties (2026-12-23: hard against soft in 3v3 `sim`, 10 seeds an
+    # arm, scipy 0.2450; counted in exact fractions 46744 of 184756 = 0.2530, the study's figure).
+    # Rounding the statistic to 9 decimals makes ties equal, as the study's tolerance of 1e-9 does.
     if math.comb(len(x) + len(y), len(x)) <= 2_000_000:
         res = stats.permutation_test(
             (x, y),
-            lambda a, b, axis: np.abs(np.mean(a, axis=axis) - np.mean(b, axis=axis)),
+            lambda a, b, axis: np.round(
+                np.abs(np.mean(a, axis=axis) - np.mean(b, axis=axis)), 9
+            ),
             permutation_type="independent",
             alternative="greater",
             n_resamples=np.inf,
@@ -130,7 +137,8 @@ def test_paired_p_and_sign_flip_p_match_scipy(c):
     assert c["p"] == pytest.approx(stats.ttest_rel(x, y).pvalue, abs=1e-6)
     res = stats.permutation_test(
         (d,),
-        lambda a, axis: np.abs(np.mean(a, axis=axis)),
+        # Rounded as above, so that ties are ties.
+        lambda a, axis: np.round(np.abs(np.mean(a, axis=axis)), 9),
         permutation_type="samples",
         alternative="greater",
         n_resamples=np.inf,
