@@ -18,6 +18,10 @@ from scipy import stats
 rly = pytest.importorskip("rliable.library")
 metrics = pytest.importorskip("rliable.metrics")
 
+# rliable hands `random_state` (a seeded RandomState, for a repeatable test) on to arch's
+# bootstrap, which warns that the keyword will be renamed; the warning is arch's, not ours.
+pytestmark = pytest.mark.filterwarnings("ignore:random_state is deprecated:FutureWarning")
+
 ROOT = pathlib.Path(__file__).resolve().parents[3]
 CLAIMS = ROOT / "docs" / "results" / "study" / "claims.json"
 # Bootstrap resamples here (the study uses 20,000; rliable's bootstrap is a Python loop, so fewer
@@ -110,17 +114,27 @@ def test_bootstrap_intervals_match_rliable(c):
     assert c["effect"]["high"] == pytest.approx(high, abs=tol)
     # The probability of improvement and its interval (rliable's metric on one task).
     point, interval = rly.get_interval_estimates(
-        {"xy": (x[:, None], y[:, None])}, metrics.probability_of_improvement, reps=REPS
+        {"xy": (x[:, None], y[:, None])},
+        metrics.probability_of_improvement,
+        reps=REPS,
+        random_state=np.random.RandomState(0),
     )
     assert c["improvement"]["value"] == pytest.approx(point["xy"], abs=1e-12)
-    # P(X > Y) over n x m pairs moves in steps of 1 / (n m): allow one step.
-    step = 1.0 / (len(x) * len(y)) + 1e-9
-    assert c["improvement"]["low"] == pytest.approx(interval["xy"][0], abs=step)
-    assert c["improvement"]["high"] == pytest.approx(interval["xy"][1], abs=step)
+    # P(X > Y) over n x m pairs moves in steps of 1 / (n m): allow one step, or the Monte-Carlo
+    # tolerance of a bound where that is larger (with 10 seeds an arm the interval is about 0.5
+    # wide, and two estimates of a bound from 2,000 and 20,000 resamples differ by more than one
+    # step of 0.01: 0.155 against 0.17 for hard against soft in 3v3 `sim`, 2026-12-23).
+    lo, hi = (float(b) for b in np.ravel(interval["xy"]))
+    tol = max(1.0 / (len(x) * len(y)) + 1e-9, bound_tol(lo, hi))
+    assert c["improvement"]["low"] == pytest.approx(lo, abs=tol)
+    assert c["improvement"]["high"] == pytest.approx(hi, abs=tol)
     # Each arm's mean and its interval.
     for arm, v in (("x", x), ("y", y)):
         point, interval = rly.get_interval_estimates(
-            {"a": v[:, None]}, lambda s: np.array([metrics.aggregate_mean(s)]), reps=REPS
+            {"a": v[:, None]},
+            lambda s: np.array([metrics.aggregate_mean(s)]),
+            reps=REPS,
+            random_state=np.random.RandomState(0),
         )
         assert c[arm]["mean"]["value"] == pytest.approx(point["a"][0], abs=1e-12)
         lo, hi = interval["a"][0, 0], interval["a"][1, 0]
