@@ -123,7 +123,8 @@ def test_bootstrap_intervals_match_rliable(c):
     # P(X > Y) over n x m pairs moves in steps of 1 / (n m): allow one step, or the Monte-Carlo
     # tolerance of a bound where that is larger (with 10 seeds an arm the interval is about 0.5
     # wide, and two estimates of a bound from 2,000 and 20,000 resamples differ by more than one
-    # step of 0.01: 0.155 against 0.17 for hard against soft in 3v3 `sim`, 2026-12-23).
+    # step of 0.01: the study's lower bound 0.155 against rliable's 0.17 for hard against soft in
+    # 3v3 `sim`, 2026-12-23, with rliable unseeded).
     lo, hi = (float(b) for b in np.ravel(interval["xy"]))
     tol = max(1.0 / (len(x) * len(y)) + 1e-9, bound_tol(lo, hi))
     assert c["improvement"]["low"] == pytest.approx(lo, abs=tol)
