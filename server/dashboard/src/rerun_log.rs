@@ -49,9 +49,9 @@ pub struct RerunLog {
     capped: Arc<AtomicBool>,
     /// Frames logged, to look at the file's size every few.
     frames: Arc<AtomicU64>,
-    /// The file's size at the last look, and the most it grew between two looks (about what the
-    /// batcher holds back at most), to tell how close to the cap the logged rows are.
+    /// The file's size at the last look.
     checked_size: Arc<AtomicU64>,
+    /// The most the file grew between two looks: about what the batcher holds back at most.
     largest_growth: Arc<AtomicU64>,
 }
 
